@@ -1,0 +1,7 @@
+"""``python -m cps_controller`` runs the CLI."""
+
+import sys
+
+from cps_controller.cli import main
+
+sys.exit(main())

@@ -1,0 +1,64 @@
+"""The ``cps-controller`` command: the composition root.
+
+Parses the command line, configures logging (the only place that does), and dispatches to the
+subcommand modules in :mod:`cps_controller.commands`. Exit status: 0 success, 1 a check failed
+(for example ``replay --compare`` found a difference), 2 bad input (config, file, arguments).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from cps_controller import __version__, commands
+from cps_controller.errors import CpsError
+from cps_controller.logsetup import configure_logging
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cps-controller",
+        description=(
+            "Cybernetic Proportional System: independent-metering control of a hydraulic "
+            "differential cylinder with four proportional seat-type valves over CAN."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"cps-controller {__version__}")
+    parser.add_argument(
+        "--log-level", default="info", choices=["debug", "info", "warning", "error"]
+    )
+    parser.add_argument(
+        "--log-format", default="auto", choices=["auto", "console", "json"],
+        help="auto: console on a terminal, JSON lines otherwise",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"{commands.__name__}.{info.name}")
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (also used by tests)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level, args.log_format)
+    try:
+        status: int = args.func(args)
+    except CpsError as err:
+        print(f"cps-controller {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return 130
+    return status
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""``cps-controller config check FILE``: validate a parameter file and print resolved values."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from cps_controller.config import CpsConfig, dither_period_cycles, load_config
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser("config", help="validate parameter files")
+    actions = parser.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    check = actions.add_parser(
+        "check",
+        help="validate FILE and print the resolved values (exit 2 and the field at fault if bad)",
+    )
+    check.add_argument("file", type=Path)
+    check.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a value by dotted path, e.g. transitions.enabled=false (repeatable)",
+    )
+    check.add_argument("--json", action="store_true", help="print the resolved model as JSON")
+    check.set_defaults(func=run_check)
+
+
+def derived_values(cfg: CpsConfig) -> dict[str, Any]:
+    """SI values and the figures derived from them that an engineer checks first."""
+    a_p = cfg.cylinder.piston_area_m2
+    a_r = cfg.cylinder.rod_area_m2
+    p_s = cfg.supply.supply_pressure_pa
+    p_t = cfg.supply.tank_pressure_pa
+    period_s = cfg.cycle.period_s
+    dither_cycles = dither_period_cycles(cfg.dither.frequency_hz, period_s)
+    return {
+        "piston_area_m2": a_p,
+        "rod_area_m2": a_r,
+        "area_ratio": a_p / a_r,
+        "stroke_m": cfg.cylinder.stroke_m,
+        "nominal_flow_m3_s": cfg.valves.nominal_flow_m3_s,
+        "nominal_pressure_drop_pa": cfg.valves.nominal_pressure_drop_pa,
+        "supply_pressure_pa": p_s,
+        "tank_pressure_pa": p_t,
+        "threshold_force_f0_kn": p_t * (a_p - a_r) / 1e3,
+        "rapid_mode_force_limit_kn": p_s * (a_p - a_r) / 1e3,
+        "max_compressive_force_kn": (p_s * a_p - p_t * a_r) / 1e3,
+        "max_tensile_force_kn": (-p_s * a_r + p_t * a_p) / 1e3,
+        "extend_velocity_at_nominal_dp_m_s": cfg.valves.nominal_flow_m3_s / a_p,
+        "cycle_period_s": period_s,
+        "dither_period_cycles": dither_cycles,
+        "dither_effective_frequency_hz": 1.0 / (dither_cycles * period_s),
+        "dbc_path": str(cfg.dbc_path),
+        "valve_map_path": None if cfg.valve_map_path is None else str(cfg.valve_map_path),
+    }
+
+
+def run_check(args: argparse.Namespace) -> int:
+    cfg = load_config(args.file, args.overrides)
+    resolved = cfg.model_dump(mode="json")
+    derived = derived_values(cfg)
+    if args.json:
+        print(json.dumps({"file": str(args.file), "config": resolved, "derived": derived},
+                         indent=2))
+        return 0
+    print(f"{args.file}: valid ({cfg.name})")
+    for section, values in resolved.items():
+        if isinstance(values, dict):
+            print(f"[{section}]")
+            for key, value in values.items():
+                print(f"  {key} = {value}")
+        else:
+            print(f"{section} = {values}")
+    print("[derived, SI]")
+    for key, value in derived.items():
+        shown = f"{value:.6g}" if isinstance(value, float) else value
+        print(f"  {key} = {shown}")
+    return 0

@@ -1,0 +1,125 @@
+"""Typed values that cross the boundary between the shell and the pure core.
+
+All quantities are SI (Pa, m, m/s, N, A is *not* used here: currents are in mA because that is
+what valve drivers and the CAN contract speak; every field name says its unit).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum, IntFlag
+
+
+class ControlState(IntEnum):
+    """Controller state; values are the ``CPS_Status.State`` value table."""
+
+    O = 0  # noqa: E741 - the paper's name for standstill
+    I_R = 1
+    I_F = 2
+    II = 3
+    III = 4
+    IV = 5
+    FALLBACK = 6
+    SAFE = 7
+
+
+class SensorStatus(IntEnum):
+    """Sensor status signals (``StatusA`` ...): the sensor's own verdict on its reading."""
+
+    OK = 0
+    ERROR = 1
+    NOT_AVAILABLE = 2
+
+
+class FaultFlag(IntFlag):
+    """Bits of ``CPS_Status.FaultFlags``; each fault has its own bit."""
+
+    NONE = 0
+    JOYSTICK_STALE = 1 << 0
+    JOYSTICK_E2E = 1 << 1
+    JOYSTICK_INVALID = 1 << 2  # deflection NaN / out of range
+    SENSOR_A = 1 << 3  # chamber A: status, range, plausibility or E2E
+    SENSOR_B = 1 << 4
+    CHAMBER_STALE = 1 << 5
+    CHAMBER_E2E = 1 << 6
+    SUPPLY_FAULT = 1 << 7  # p_S / p_T status, range or staleness (measured supply only)
+    SUPPLY_E2E = 1 << 8
+    FORCE_OUT_OF_BAND = 1 << 9  # load the selected state cannot hold
+    METERING_SATURATED = 1 << 10  # xi capped at 1
+    NO_PRESSURE_DROP = 1 << 11  # metering dp <= 0, valve held at I_max instead of dividing
+    LATCHED = 1 << 12  # waiting for joystick neutral + enable re-press
+    OVERRUN = 1 << 13  # set by the runtime: consecutive overruns forced SAFE
+    BUS_ERROR = 1 << 14  # set by the runtime
+    CROSSOVER = 1 << 15  # both valves of one chamber open (bounded window)
+
+
+NAN = math.nan
+INF = math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class Inputs:
+    """Everything the core may know in one cycle, assembled by the input port.
+
+    Ages are seconds since the last frame of that message that passed decoding and the E2E check
+    (``inf`` if none ever arrived). ``*_e2e_error`` is true when a frame of that message was
+    rejected since the previous cycle. Values are those of the latest accepted frame.
+    Pressures are absolute, Pa. Deflection is percent, -100..100 (positive extends).
+    """
+
+    cycle: int
+    time_s: float
+    deflection_percent: float = 0.0
+    enable: bool = False
+    joystick_age_s: float = INF
+    joystick_e2e_error: bool = False
+    pressure_a_pa: float = NAN
+    pressure_b_pa: float = NAN
+    status_a: int = SensorStatus.NOT_AVAILABLE
+    status_b: int = SensorStatus.NOT_AVAILABLE
+    chamber_age_s: float = INF
+    chamber_e2e_error: bool = False
+    pressure_s_pa: float = NAN
+    pressure_t_pa: float = NAN
+    status_s: int = SensorStatus.NOT_AVAILABLE
+    status_t: int = SensorStatus.NOT_AVAILABLE
+    supply_age_s: float = INF
+    supply_e2e_error: bool = False
+    external_faults: int = 0  # FaultFlag bits raised by the shell (OVERRUN, BUS_ERROR): -> SAFE
+
+
+@dataclass(frozen=True, slots=True)
+class Outputs:
+    """The core's command for one cycle.
+
+    Currents are mA in [0, I_max]; 0 mA means the seat valve is closed and holds.
+    ``metering`` is the metering valve's opening xi in [0, 1] (0 when no valve meters).
+    """
+
+    current_pa_ma: float = 0.0
+    current_at_ma: float = 0.0
+    current_pb_ma: float = 0.0
+    current_bt_ma: float = 0.0
+    state: ControlState = ControlState.O
+    fault_flags: int = 0
+    load_force_n: float = 0.0
+    metering: float = 0.0
+    velocity_desired_m_s: float = 0.0
+
+    def currents_ma(self) -> tuple[float, float, float, float]:
+        """(PA, AT, PB, BT) in mA."""
+        return (self.current_pa_ma, self.current_at_ma, self.current_pb_ma, self.current_bt_ma)
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A fact worth logging: a state change, a fault raised or cleared, a cross-over window.
+
+    ``kind`` is snake_case (``state_changed``, ``fault_raised`` ...); ``fields`` are key=value
+    facts with units in their names.
+    """
+
+    cycle: int
+    kind: str
+    fields: dict[str, object] = field(default_factory=dict)

@@ -1,0 +1,39 @@
+"""structlog configuration. Called once, by the CLI only; library code never configures logging.
+
+On a terminal: readable console lines. Otherwise (a service, CI, a pipe): JSON lines, one event
+per line, so journald and log shippers get key=value facts.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Literal
+
+import structlog
+
+LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
+          "error": logging.ERROR}
+
+
+def configure_logging(
+    level: str = "info", fmt: Literal["auto", "console", "json"] = "auto"
+) -> None:
+    """Configure structlog for the process: level name, and console/json/auto rendering."""
+    use_console = sys.stderr.isatty() if fmt == "auto" else fmt == "console"
+    renderer: structlog.typing.Processor = (
+        structlog.dev.ConsoleRenderer(colors=sys.stderr.isatty())
+        if use_console
+        else structlog.processors.JSONRenderer()
+    )
+    structlog.configure(
+        processors=[
+            structlog.contextvars.merge_contextvars,
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            renderer,
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(LEVELS.get(level, logging.INFO)),
+        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        cache_logger_on_first_use=True,
+    )
