@@ -1,0 +1,12 @@
+"""The CAN shell of the controller: contract (DBC + roles), E2E codec, ports and buses.
+
+- :mod:`~cps_controller.canio.e2e`: CRC-8/SAE-J1850 and the alive counter.
+- :mod:`~cps_controller.canio.codec`, :mod:`~cps_controller.canio.compiled`: precompiled
+  per-message codecs (cantools is the parser and the reference).
+- :mod:`~cps_controller.canio.contract`: ``Contract``, ``FrameSender``, ``FrameReceiver``.
+- :mod:`~cps_controller.canio.port`: ``InputPort`` (frames -> ``Inputs``), ``OutputPort``.
+- :mod:`~cps_controller.canio.buses`: ``open_bus(BusConfig)``.
+- :mod:`~cps_controller.canio.busload`, :mod:`~cps_controller.canio.hub`: tools.
+
+Import from the submodules; this package file stays import-light on purpose.
+"""

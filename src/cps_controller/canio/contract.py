@@ -1,0 +1,486 @@
+"""The CAN contract: the DBC loaded once, signal roles resolved, per-group senders and receivers.
+
+A *role* (``pressure_a``, ``current_pa`` ...) names a quantity the controller reads or writes;
+configuration maps each role to ``Message.Signal`` of the DBC (``config.DEFAULT_ROLES`` is our
+own ``dbc/cps.dbc``). Roles come in *groups*; all roles of one group live in one message:
+
+=========  ==========================================================  ====================
+group      roles                                                       default message
+=========  ==========================================================  ====================
+joystick   deflection, enable                                          CPS_Joystick
+chamber    pressure_a, pressure_b, status_a, status_b                  CPS_ChamberPressures
+supply     pressure_s, pressure_t, status_s, status_t                  CPS_SupplyPressures
+currents   current_pa, current_at, current_pb, current_bt              CPS_ValveCurrents
+status     state, fault_flags, load_force, metering, overruns          CPS_Status
+position   position, velocity                                          CPS_Position
+=========  ==========================================================  ====================
+
+Everything is resolved and precompiled at start-up (ContractError on any mismatch). In the
+cycle, :meth:`FrameSender.frame` and :meth:`FrameReceiver.accept` never raise: bad input
+becomes a clamped value or a :class:`Rejected` result. Values are in the DBC's units.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import can
+import cantools
+
+from cps_controller.canio import e2e
+from cps_controller.canio.codec import MessageCodec, SignalCodec, build_message
+from cps_controller.canio.compiled import compile_decoder, compile_encoder
+from cps_controller.config import DEFAULT_ROLES, CpsConfig
+from cps_controller.errors import ContractError
+
+GROUPS: dict[str, tuple[str, ...]] = {
+    "joystick": ("deflection", "enable"),
+    "chamber": ("pressure_a", "pressure_b", "status_a", "status_b"),
+    "supply": ("pressure_s", "pressure_t", "status_s", "status_t"),
+    "currents": ("current_pa", "current_at", "current_pb", "current_bt"),
+    "status": ("state", "fault_flags", "load_force", "metering", "overruns"),
+    "position": ("position", "velocity"),
+}
+#: Groups the controller sends (the others it receives).
+OUTPUT_GROUPS: tuple[str, ...] = ("currents", "status")
+
+DEFAULT_MAX_COUNTER_JUMP = 3
+#: Resynchronisation gap when no configuration says otherwise: this many periods, at least 10 ms.
+DEFAULT_TIMEOUT_PERIODS = 5.0
+DEFAULT_MIN_TIMEOUT_S = 0.010
+
+
+def default_dbc_path() -> Path:
+    """The repository's ``dbc/cps.dbc`` (next to ``src/`` in a source or editable install)."""
+    return Path(__file__).resolve().parents[3] / "dbc" / "cps.dbc"
+
+
+# Results are NamedTuples, not frozen dataclasses: they are built for every received frame and
+# a frozen dataclass's __init__ costs about four times as much.
+
+
+class RejectReason(StrEnum):
+    """Why a received frame was not accepted; the values are the counter names."""
+
+    WRONG_DLC = "wrong_dlc"
+    BAD_CRC = "bad_crc"
+    REPEATED_COUNTER = "repeated_counter"
+    COUNTER_JUMP = "counter_jump"
+    DECODE_ERROR = "decode_error"
+    OUT_OF_RANGE = "out_of_range"
+
+
+class Accepted(NamedTuple):
+    """A frame that passed every check: values by role (DBC units) and its alive counter."""
+
+    values: dict[str, float]
+    counter: int
+
+
+class Rejected(NamedTuple):
+    """A frame that failed a check: the first failing check and a detail naming the field."""
+
+    reason: RejectReason
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class RoleBinding:
+    """Where one role lives: group, message, signal codec."""
+
+    role: str
+    group: str
+    message: str
+    signal: SignalCodec
+
+
+class FrameSender:
+    """Encodes one group's values into E2E-protected frames; owns its alive counter.
+
+    Real-time safe: :meth:`frame` never raises. Missing, NaN or non-numeric values are sent as
+    the signal's default (0 clamped into range); out-of-range values are clamped.
+    """
+
+    def __init__(self, group: str, codec: MessageCodec, roles: Sequence[RoleBinding]) -> None:
+        self.group = group
+        self.codec = codec
+        self.roles: tuple[str, ...] = tuple(b.role for b in roles)
+        self._frame_id = codec.frame_id
+        self._extended = codec.is_extended_id
+        self._length = codec.length
+        self._e2e = codec.e2e
+        self._id_state = codec.id_state
+        self._counter = e2e.COUNTER_MASK  # the first frame carries 0
+        role_signals = {b.signal.name for b in roles}
+        fixed_little = 0
+        fixed_big = 0
+        for sig in codec.data_signals:
+            if sig.name not in role_signals:
+                bits = (sig.raw_default & sig.mask) << sig.shift
+                if sig.little_endian:
+                    fixed_little |= bits
+                else:
+                    fixed_big |= bits
+        self._encoder = compile_encoder(
+            [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
+        )
+        self._encode = self._encoder.function
+
+    @property
+    def counter(self) -> int:
+        """Alive counter of the last frame sent (15 before the first)."""
+        return self._counter
+
+    def payload(self, values: Mapping[str, float]) -> bytes:
+        """The protected payload for ``values`` by role; advances the alive counter."""
+        try:
+            word: int = self._encode(values)
+        except (TypeError, ValueError, OverflowError):
+            word = self._encode(self._sanitised(values))
+        counter = self._counter = (self._counter + 1) & e2e.COUNTER_MASK
+        if self._e2e:
+            word |= counter << e2e.COUNTER_SHIFT
+            word |= e2e.e2e_crc_of_word(self._id_state, word)
+        return word.to_bytes(self._length, "little")
+
+    def frame(self, values: Mapping[str, float], timestamp_s: float = 0.0) -> can.Message:
+        """A classic CAN frame for ``values`` by role (DBC units), counter and CRC filled."""
+        return can.Message(
+            timestamp=timestamp_s,
+            arbitration_id=self._frame_id,
+            is_extended_id=self._extended,
+            dlc=self._length,
+            data=self.payload(values),
+            check=False,
+        )
+
+    def _sanitised(self, values: Mapping[str, Any]) -> dict[str, float]:
+        # Slow path for non-numeric input: anything float() refuses becomes NaN -> default.
+        clean: dict[str, float] = {}
+        for role in self.roles:
+            try:
+                clean[role] = float(values.get(role, math.nan))
+            except (TypeError, ValueError, OverflowError):
+                clean[role] = math.nan
+        return clean
+
+
+class FrameReceiver:
+    """Checks and decodes one group's frames; owns its alive-counter tracking.
+
+    Checks in order: DLC, CRC, repeated counter, counter jump, decode, range. The first frame,
+    and the first after a gap longer than ``timeout_s``, resynchronises the counter.
+    Real-time safe: :meth:`accept` never raises.
+    """
+
+    def __init__(
+        self,
+        group: str,
+        codec: MessageCodec,
+        roles: Sequence[RoleBinding],
+        *,
+        timeout_s: float,
+        max_counter_jump: int,
+        check_e2e: bool,
+    ) -> None:
+        self.group = group
+        self.codec = codec
+        self.roles: tuple[str, ...] = tuple(b.role for b in roles)
+        self.timeout_s = timeout_s
+        self.max_counter_jump = max_counter_jump
+        self._length = codec.length
+        self._check_e2e = check_e2e and codec.e2e
+        self._id_state = codec.id_state
+        self._last_counter = 0
+        self._last_time_s: float | None = None
+        self._has_big = any(not b.signal.little_endian for b in roles)
+        self._bindings = tuple(roles)
+        self._decoder = compile_decoder([(b.role, b.signal) for b in roles])
+        self._decode = self._decoder.function
+        self._signal_names = {b.role: f"{codec.name}.{b.signal.name}" for b in roles}
+
+    def _out_of_range(self, index: int, word: int, big: int) -> Rejected:
+        binding = self._bindings[index]
+        sig = binding.signal
+        raw = ((word if sig.little_endian else big) >> sig.shift) & sig.mask
+        if raw >= sig.sign_threshold:
+            raw -= sig.full_range
+        return Rejected(
+            RejectReason.OUT_OF_RANGE,
+            f"{self._signal_names[binding.role]} = {sig.to_physical(raw):g} outside "
+            f"[{sig.low:g}, {sig.high:g}]",
+        )
+
+    def reset(self) -> None:
+        """Forget the counter history: the next frame resynchronises."""
+        self._last_time_s = None
+
+    def accept(self, msg: can.Message, time_s: float) -> Accepted | Rejected:
+        """Check and decode ``msg`` seen at ``time_s`` (s, the shell's clock)."""
+        data = msg.data
+        if msg.dlc != self._length:
+            return Rejected(
+                RejectReason.WRONG_DLC,
+                f"{self.codec.name}: DLC {msg.dlc}, expected {self._length}",
+            )
+        try:
+            if len(data) != self._length:
+                return Rejected(
+                    RejectReason.DECODE_ERROR,
+                    f"{self.codec.name}: {len(data)} data bytes for DLC {msg.dlc}",
+                )
+            word = int.from_bytes(data, "little")
+        except TypeError:
+            return Rejected(RejectReason.DECODE_ERROR, f"{self.codec.name}: no payload")
+        counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
+        if self._check_e2e:
+            if word & 0xFF != e2e.e2e_crc_of_word(self._id_state, word):
+                return Rejected(
+                    RejectReason.BAD_CRC,
+                    f"{self.codec.name}: CRC 0x{word & 0xFF:02X}, expected "
+                    f"0x{e2e.e2e_crc_of_word(self._id_state, word):02X}",
+                )
+            last_time_s = self._last_time_s
+            previous = self._last_counter
+            self._last_counter = counter
+            self._last_time_s = time_s
+            if last_time_s is not None and time_s - last_time_s <= self.timeout_s:
+                step = (counter - previous) & e2e.COUNTER_MASK
+                if step == 0:
+                    return Rejected(
+                        RejectReason.REPEATED_COUNTER,
+                        f"{self.codec.name}: alive counter {counter} repeated",
+                    )
+                if step > self.max_counter_jump:
+                    return Rejected(
+                        RejectReason.COUNTER_JUMP,
+                        f"{self.codec.name}: alive counter {previous} -> {counter} "
+                        f"(+{step} > {self.max_counter_jump})",
+                    )
+        big = int.from_bytes(data, "big") if self._has_big else 0
+        values = self._decode(word, big)
+        if type(values) is int:
+            return self._out_of_range(values, word, big)
+        return Accepted(values, counter)
+
+
+class Contract:
+    """The DBC and the resolved role mapping; builds senders and receivers per group.
+
+    Build with :meth:`from_config` (the controller) or :meth:`from_dbc_path` (tools, tests).
+    """
+
+    def __init__(
+        self,
+        database: Any,
+        dbc_path: Path,
+        roles: Mapping[str, str],
+        *,
+        timeouts_s: Mapping[str, float] | None = None,
+        max_counter_jump: int = DEFAULT_MAX_COUNTER_JUMP,
+        check_e2e: bool = True,
+    ) -> None:
+        self.dbc_path = dbc_path
+        self.max_counter_jump = max_counter_jump
+        self.check_e2e = check_e2e
+        self._database = database
+        messages = {str(m.name): m for m in database.messages}
+        codecs: dict[str, MessageCodec] = {}
+        self._bindings: dict[str, RoleBinding] = {}
+        self._group_codec: dict[str, MessageCodec] = {}
+        for group, group_roles in GROUPS.items():
+            targets = {role: _split_target(role, roles.get(role, DEFAULT_ROLES[role]))
+                       for role in group_roles}
+            for role, (message_name, signal_name) in targets.items():
+                if message_name not in messages:
+                    raise ContractError(
+                        f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: no message "
+                        f"{message_name!r}; the DBC has {sorted(messages)}"
+                    )
+                if message_name not in codecs:
+                    try:
+                        codecs[message_name] = build_message(messages[message_name])
+                    except ContractError as err:
+                        raise ContractError(f"{dbc_path}: {err}") from err
+                codec = codecs[message_name]
+                names = [s.name for s in codec.signals]
+                if signal_name not in names:
+                    raise ContractError(
+                        f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: message "
+                        f"{message_name} has no signal {signal_name!r}; its signals are {names}"
+                    )
+                if signal_name in (codec.crc_signal, codec.counter_signal):
+                    raise ContractError(
+                        f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: that signal "
+                        f"is the message's E2E CRC/alive counter, filled by the codec"
+                    )
+            used = sorted({message for message, _ in targets.values()})
+            if len(used) != 1:
+                listing = ", ".join(f"{r} -> {m}.{s}" for r, (m, s) in targets.items())
+                raise ContractError(
+                    f"{dbc_path}: the roles of group {group!r} must live in one message, "
+                    f"found {used}: {listing}"
+                )
+            codec = codecs[used[0]]
+            self._group_codec[group] = codec
+            for role, (message_name, signal_name) in targets.items():
+                self._bindings[role] = RoleBinding(
+                    role, group, message_name, codec.signal(signal_name)
+                )
+        by_id: dict[int, str] = {}
+        for group, codec in self._group_codec.items():
+            other = by_id.get(codec.frame_id)
+            if other is not None:
+                raise ContractError(
+                    f"{dbc_path}: groups {other!r} and {group!r} both map to message "
+                    f"{codec.name} (ID 0x{codec.frame_id:X}); each group needs its own message"
+                )
+            by_id[codec.frame_id] = group
+        self._group_by_id = by_id
+        self._all_codecs = codecs
+        self.timeouts_s: dict[str, float] = {
+            group: _default_timeout_s(codec) for group, codec in self._group_codec.items()
+        }
+        if timeouts_s:
+            self.timeouts_s.update(timeouts_s)
+
+    # --- construction ---------------------------------------------------------------------
+
+    @classmethod
+    def from_dbc_path(
+        cls,
+        path: Path | str,
+        roles: Mapping[str, str] | None = None,
+        *,
+        timeouts_s: Mapping[str, float] | None = None,
+        max_counter_jump: int = DEFAULT_MAX_COUNTER_JUMP,
+        check_e2e: bool = True,
+    ) -> Contract:
+        """Load a DBC and resolve ``roles`` (role -> "Message.Signal"; missing -> default)."""
+        path = Path(path)
+        return cls(
+            load_database(path),
+            path,
+            roles or {},
+            timeouts_s=timeouts_s,
+            max_counter_jump=max_counter_jump,
+            check_e2e=check_e2e,
+        )
+
+    @classmethod
+    def from_config(cls, cfg: CpsConfig) -> Contract:
+        """The contract of a parameter set: its DBC, roles, E2E settings and timeouts."""
+        roles = {role: ".".join(cfg.can.role(role)) for role in DEFAULT_ROLES}
+        status_timeout_s = DEFAULT_TIMEOUT_PERIODS * cfg.can.status_period_ms / 1000.0
+        timeouts_s = {
+            "joystick": cfg.timeouts.joystick_s,
+            "chamber": cfg.timeouts.chamber_pressures_s,
+            "supply": cfg.timeouts.supply_pressures_s,
+            # Our own outputs and the rig's position run at the chamber rate or the status rate.
+            "currents": cfg.timeouts.chamber_pressures_s,
+            "position": cfg.timeouts.chamber_pressures_s,
+            "status": max(status_timeout_s, DEFAULT_MIN_TIMEOUT_S),
+        }
+        return cls.from_dbc_path(
+            cfg.dbc_path,
+            roles,
+            timeouts_s=timeouts_s,
+            max_counter_jump=cfg.e2e.max_counter_jump,
+            check_e2e=cfg.e2e.enabled,
+        )
+
+    # --- queries --------------------------------------------------------------------------
+
+    @property
+    def groups(self) -> tuple[str, ...]:
+        return tuple(GROUPS)
+
+    @property
+    def database(self) -> Any:
+        """The cantools database (reference codec, tools)."""
+        return self._database
+
+    def message(self, group: str) -> MessageCodec:
+        """The precompiled message of a group; ContractError for an unknown group."""
+        try:
+            return self._group_codec[group]
+        except KeyError as err:
+            raise ContractError(f"unknown group {group!r}; groups: {list(GROUPS)}") from err
+
+    def binding(self, role: str) -> RoleBinding:
+        """Where a role lives; ContractError for an unknown role."""
+        try:
+            return self._bindings[role]
+        except KeyError as err:
+            raise ContractError(f"unknown role {role!r}; roles: {sorted(self._bindings)}") from err
+
+    def bindings(self) -> tuple[RoleBinding, ...]:
+        """Every role binding, in group order."""
+        return tuple(self._bindings[role] for roles in GROUPS.values() for role in roles)
+
+    def group_of(self, arbitration_id: int) -> str | None:
+        """The group whose message has this 11-bit ID, or None."""
+        return self._group_by_id.get(arbitration_id)
+
+    def all_messages(self) -> tuple[MessageCodec, ...]:
+        """Every message of the DBC, precompiled where supported (for bus-load tools)."""
+        result = []
+        for message in self._database.messages:
+            name = str(message.name)
+            if name in self._all_codecs:
+                result.append(self._all_codecs[name])
+            else:
+                try:
+                    result.append(build_message(message))
+                except ContractError:
+                    continue
+        return tuple(result)
+
+    # --- codecs -----------------------------------------------------------------------------
+
+    def _group_bindings(self, group: str) -> list[RoleBinding]:
+        self.message(group)
+        return [self._bindings[role] for role in GROUPS[group]]
+
+    def sender(self, group: str) -> FrameSender:
+        """A new sender for a group, with its own alive counter."""
+        return FrameSender(group, self.message(group), self._group_bindings(group))
+
+    def receiver(self, group: str) -> FrameReceiver:
+        """A new receiver for a group, with its own counter tracking."""
+        return FrameReceiver(
+            group,
+            self.message(group),
+            self._group_bindings(group),
+            timeout_s=self.timeouts_s[group],
+            max_counter_jump=self.max_counter_jump,
+            check_e2e=self.check_e2e,
+        )
+
+
+def load_database(path: Path) -> Any:
+    """Parse a DBC with cantools; ContractError naming the file on any failure."""
+    try:
+        return cantools.database.load_file(str(path), database_format="dbc", strict=True)
+    except OSError as err:
+        raise ContractError(f"{path}: cannot read the DBC: {err.strerror or err}") from err
+    except Exception as err:  # cantools raises ParseError, ValueError, UnsupportedDatabaseFormat
+        raise ContractError(f"{path}: not a valid DBC: {err}") from err
+
+
+def _split_target(role: str, target: str) -> tuple[str, str]:
+    message, sep, signal = target.partition(".")
+    if not sep or not message or not signal or "." in signal:
+        raise ContractError(f"role {role!r} = {target!r}: expected 'Message.Signal'")
+    return message, signal
+
+
+def _default_timeout_s(codec: MessageCodec) -> float:
+    if codec.cycle_time_s is None:
+        return 1.0
+    return max(DEFAULT_TIMEOUT_PERIODS * codec.cycle_time_s, DEFAULT_MIN_TIMEOUT_S)

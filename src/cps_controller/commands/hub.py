@@ -1,0 +1,62 @@
+"""``cps-controller hub``: a python-can-remote server hosting one virtual CAN channel.
+
+For cross-process work on machines without SocketCAN. Clients use ``--interface remote
+--channel ws://127.0.0.1:PORT/``. Binds 127.0.0.1 unless ``--allow-non-loopback``; stops
+cleanly (exit 0) on SIGTERM or SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from types import FrameType
+from typing import Any
+
+import structlog
+
+from cps_controller.canio.buses import DEFAULT_HUB_PORT
+from cps_controller.canio.hub import DEFAULT_HUB_CHANNEL, DEFAULT_HUB_HOST, Hub
+
+#: How often the main thread looks at the stop flag (s); signals also wake it directly.
+POLL_S = 0.2
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "hub", help="serve a virtual CAN channel to remote clients on 127.0.0.1"
+    )
+    parser.add_argument("--host", default=DEFAULT_HUB_HOST, help="listen address (loopback)")
+    parser.add_argument(
+        "--port", type=int, default=DEFAULT_HUB_PORT, help="TCP port (0 picks a free one)"
+    )
+    parser.add_argument("--channel", default=DEFAULT_HUB_CHANNEL, help="virtual channel name")
+    parser.add_argument(
+        "--allow-non-loopback", action="store_true",
+        help="permit a listen address outside 127.0.0.0/8 (exposes the bus to the network)",
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    log = structlog.get_logger("cps_controller.hub")
+    hub = Hub(args.host, args.port, args.channel, allow_non_loopback=args.allow_non_loopback)
+    stop = threading.Event()
+    received: list[str] = []
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        received.append(signal.Signals(signum).name)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        hub.start()
+        log.info("hub_listening", host=hub.host, port=hub.port, channel=hub.channel, url=hub.url)
+        while not stop.wait(POLL_S):
+            pass
+    finally:
+        hub.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    log.info("hub_stopped", signal=received[0] if received else None, port=hub.port)
+    return 0

@@ -1,0 +1,280 @@
+"""``cps-controller plant --scenario NAME``: the simulated machine, in real time on a live bus.
+
+The plant node (valve drivers, cylinder, sensors) and the scenario's operator run on the same
+cyclic executor as the controller, one cycle per period: drain the bus (the controller's
+currents reach the drivers), send the sensor frames and the joystick frame due, then integrate
+one period. Scenario time starts at the first frame seen from the controller (``--wait``, the
+default) so the bench does not depend on which process starts first; the run ends after the
+scenario's duration (or ``--duration``), on SIGTERM/SIGINT, and writes what it observed to
+``--report FILE`` (JSON): samples of position and driver currents, the controller states seen
+in CPS_Status with their times, driver time-outs and frame counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+from dataclasses import asdict
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import can
+import structlog
+
+from cps_controller.canio.buses import open_bus
+from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.commands.run import add_bus_arguments, with_bus
+from cps_controller.config import CpsConfig, load_config
+from cps_controller.core.types import ControlState
+from cps_controller.errors import ScenarioError
+from cps_controller.plant.build import Machine, build_machine
+from cps_controller.plant.scenario import Scenario, load_scenario
+from cps_controller.runtime.executor import Tick
+from cps_controller.runtime.rtsetup import RealtimeSession
+from cps_controller.runtime.wiring import make_executor
+from cps_controller.valvemap_io import characteristic_from_config
+
+log = structlog.get_logger("cps_controller.plant")
+
+REPO_SCENARIOS = Path(__file__).resolve().parents[3] / "config" / "scenarios"
+MAX_CATCH_UP_STEPS = 200  # integrate at most 0.3 s of missed slots at once (a long VM stall)
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "plant", help="run the simulated machine and scripted operator on a live bus")
+    parser.add_argument("--scenario", required=True,
+                        help="scenario name (config/scenarios/NAME.toml) or a path")
+    parser.add_argument("--config", type=Path, help="parameter file instead of the scenario's")
+    parser.add_argument("--scenario-set", dest="scenario_overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override a scenario field, e.g. duration_s=70")
+    add_bus_arguments(parser)
+    parser.add_argument("--duration", type=float, help="run this long (s) instead of the "
+                        "scenario's duration")
+    parser.add_argument("--no-wait", dest="wait", action="store_false",
+                        help="start scenario time at once, not at the controller's first frame")
+    parser.add_argument("--rt", action="store_true",
+                        help="apply the config's real-time measures (SCHED_FIFO, mlockall, ...)")
+    parser.add_argument("--report", type=Path, help="write observations here (JSON) on exit")
+    parser.add_argument("--sample-every", type=int, default=1,
+                        help="record one sample per N cycles in the report (default 1)")
+    parser.set_defaults(func=run)
+
+
+def resolve_scenario(name: str) -> Path:
+    """A path as given, else NAME(.toml) under ./config/scenarios or the repository's."""
+    direct = Path(name)
+    if direct.is_file():
+        return direct
+    file_name = name if name.endswith(".toml") else f"{name}.toml"
+    for folder in (Path.cwd() / "config" / "scenarios", REPO_SCENARIOS):
+        if (folder / file_name).is_file():
+            return folder / file_name
+    raise ScenarioError(f"scenario {name!r}: no such file, and no {file_name} in "
+                        f"config/scenarios (here or in {REPO_SCENARIOS})")
+
+
+class LivePlant:
+    """The per-cycle body of the plant process; records observations for the report."""
+
+    def __init__(self, machine: Machine, contract: Contract, bus: can.BusABC, wait: bool,
+                 duration_s: float, sample_every: int) -> None:
+        self.machine = machine
+        self.bus = bus
+        self.wait = wait
+        self.duration_s = duration_s
+        self.sample_every = max(1, sample_every)
+        self.period_s = machine.cfg.cycle.period_s
+        self._status_rx = contract.receiver("status")
+        self._status_id = contract.message("status").frame_id
+        self._currents_id = contract.message("currents").frame_id
+        self.started_at_s: float | None = None  # executor time when scenario time began
+        self.plant_time_s = 0.0
+        self.stop_reason: str | None = None
+        self.samples: list[list[float]] = []
+        self.states: list[list[float]] = []  # [scenario time, state] at each change
+        self.status_times_s: list[float] = []
+        self.status_rejected = 0
+        self.last_state: int | None = None
+        self.send_errors = 0
+        self.recv_errors = 0
+        self.cycles = 0
+        self.driver_timeout_at_s: float | None = None
+        self.position_at_timeout_m: float | None = None
+        self.last_currents_at_s: float | None = None
+
+    def scenario_time(self, tick_time_s: float) -> float:
+        return 0.0 if self.started_at_s is None else tick_time_s - self.started_at_s
+
+    def __call__(self, tick: Tick) -> None:
+        node = self.machine.node
+        frames: list[can.Message] = []
+        try:
+            while True:
+                msg = self.bus.recv(0.0)
+                if msg is None:
+                    break
+                frames.append(msg)
+        except Exception as err:  # the bench must keep simulating; counted and logged
+            self.recv_errors += 1
+            log.error("plant_bus_error", operation="recv", error=repr(err))
+        if self.started_at_s is None:
+            if self.wait and not any(
+                    m.arbitration_id in (self._currents_id, self._status_id) for m in frames):
+                self._pre_roll(tick)
+                return
+            self.started_at_s = tick.time_s
+            log.info("scenario_started", scenario=self.machine.scenario.name,
+                     waited_s=round(tick.time_s, 3))
+        now_s = self.scenario_time(tick.time_s)
+        # Slots the executor skipped (a stall) still pass in the machine: integrate them.
+        steps = 0
+        while self.plant_time_s + 0.5 * self.period_s < now_s and steps < MAX_CATCH_UP_STEPS:
+            node.advance(self.plant_time_s)
+            self.plant_time_s += self.period_s
+            steps += 1
+        self.plant_time_s = now_s
+        for msg in frames:
+            node.on_frame(msg, now_s)
+            if msg.arbitration_id == self._currents_id:
+                self.last_currents_at_s = now_s
+            elif msg.arbitration_id == self._status_id:
+                self._on_status(msg, now_s)
+        plant = self.machine.plant
+        out = node.sense(now_s)
+        out.extend(self.machine.operator.frames(now_s, plant.position_m))
+        for msg in out:
+            try:
+                self.bus.send(msg)
+            except Exception as err:  # counted; the next cycle tries again
+                self.send_errors += 1
+                if self.send_errors == 1:
+                    log.error("plant_bus_error", operation="send", error=repr(err))
+        node.advance(now_s)
+        self.plant_time_s = now_s + self.period_s
+        if self.driver_timeout_at_s is None and node.counters.driver_timeout_cycles > 0:
+            self.driver_timeout_at_s = now_s
+            self.position_at_timeout_m = plant.position_m
+        if self.cycles % self.sample_every == 0:
+            currents = node.driver_currents_ma
+            self.samples.append([round(now_s, 6), plant.position_m, plant.velocity_m_s,
+                                 *currents])
+        self.cycles += 1
+        if now_s >= self.duration_s:
+            self.stop_reason = "duration"
+
+    def _pre_roll(self, tick: Tick) -> None:
+        """While waiting: the sensors at scenario time 0 and a neutral, enabled joystick.
+
+        So the controller's first cycle already sees fresh inputs, as in a lockstep run where
+        the machine's frames of cycle 0 precede the controller's first step.
+        """
+        out = self.machine.node.sense(0.0)
+        if tick.slot % round(0.010 / self.period_s) == 0:
+            out.append(self.machine.operator.sender.frame({"deflection": 0.0, "enable": 1.0}, 0.0))
+        for msg in out:
+            try:
+                self.bus.send(msg)
+            except Exception:  # counted; the bench may not be up yet
+                self.send_errors += 1
+
+    def _on_status(self, msg: can.Message, now_s: float) -> None:
+        result = self._status_rx.accept(msg, now_s)
+        if not isinstance(result, Accepted):
+            self.status_rejected += 1
+            return
+        self.status_times_s.append(round(now_s, 6))
+        value = result.values.get("state", math.nan)
+        state = int(value) if value == value else -1
+        if state != self.last_state:
+            self.last_state = state
+            self.states.append([round(now_s, 6), state])
+
+    def report(self) -> dict[str, Any]:
+        node = self.machine.node
+        plant = self.machine.plant
+        names = {int(s): s.name for s in ControlState}
+        return {
+            "scenario": self.machine.scenario.name,
+            "pid": os.getpid(),
+            "stop_reason": self.stop_reason,
+            "started": self.started_at_s is not None,
+            "duration_s": round(self.plant_time_s, 6),
+            "cycles": self.cycles,
+            "final_position_m": plant.position_m,
+            "final_velocity_m_s": plant.velocity_m_s,
+            "driver_timeout_at_s": self.driver_timeout_at_s,
+            "position_at_timeout_m": self.position_at_timeout_m,
+            "last_currents_at_s": self.last_currents_at_s,
+            "driver_currents_ma": list(node.driver_currents_ma),
+            "node_counters": asdict(node.counters),
+            "status_rejected": self.status_rejected,
+            "status_times_s": self.status_times_s,
+            "states": [[t, names.get(int(s), str(int(s)))] for t, s in self.states],
+            "send_errors": self.send_errors,
+            "recv_errors": self.recv_errors,
+            "sample_columns": ["t_s", "position_m", "velocity_m_s", "pa_ma", "at_ma", "pb_ma",
+                               "bt_ma"],
+            "samples": self.samples,
+        }
+
+
+def load_machine_config(scenario: Scenario, config: Path | None,
+                        overrides: list[str]) -> CpsConfig:
+    if config is None:
+        return scenario.load_parameters(overrides)
+    return load_config(config, [*scenario.overrides, *overrides])
+
+
+def write_report(path: Path, report: dict[str, Any]) -> None:
+    # Write then rename, so a reader never sees half a file.
+    temporary = path.with_suffix(path.suffix + ".tmp")
+    temporary.write_text(json.dumps(report), encoding="utf-8")
+    temporary.replace(path)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(resolve_scenario(args.scenario), args.scenario_overrides)
+    cfg = with_bus(load_machine_config(scenario, args.config, args.overrides),
+                   args.interface, args.channel)
+    contract = Contract.from_config(cfg)
+    machine = build_machine(scenario, cfg, contract, characteristic_from_config(cfg))
+    duration_s = scenario.duration_s if args.duration is None else args.duration
+    bus = open_bus(cfg.bus)
+    body = LivePlant(machine, contract, bus, args.wait, duration_s, args.sample_every)
+    executor = make_executor(cfg)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        if body.stop_reason is None:
+            body.stop_reason = signal.Signals(signum).name
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    log.info("plant_ready", scenario=scenario.name, interface=cfg.bus.interface,
+             channel=cfg.bus.channel, duration_s=duration_s, wait=args.wait)
+    session = RealtimeSession(cfg.runtime)
+    try:
+        if args.rt:
+            for outcome in session.apply():
+                log.info("rt_setup", **outcome.as_fields())
+        session.pause_gc()
+        counters = executor.run(body, lambda: body.stop_reason is not None)
+    finally:
+        session.release()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        try:
+            bus.shutdown()
+        except Exception as err:  # a broken bus must not lose the report
+            log.warning("plant_bus_shutdown_failed", error=repr(err))
+    report = body.report()
+    report["executor"] = asdict(counters)
+    if args.report is not None:
+        write_report(args.report, report)
+    log.info("plant_stopped", reason=body.stop_reason, cycles=body.cycles,
+             overruns=counters.overruns, missed_slots=counters.missed_slots,
+             final_position_mm=round(machine.plant.position_m * 1e3, 3))
+    return 0

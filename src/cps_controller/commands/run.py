@@ -1,0 +1,103 @@
+"""``cps-controller run --config FILE``: the controller service, live on CAN.
+
+Set-up (all before the first cycle; a problem exits 2 naming the file or field): config,
+DBC and roles, valve map, core, bus. Then the real-time measures (each reported, none fatal),
+then the loop. SIGTERM or SIGINT ends the loop after the current cycle; all four currents are
+sent as 0 mA (valves closed, load held) with a final status, and the process exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+import structlog
+
+from cps_controller.config import CpsConfig, load_config
+from cps_controller.errors import CpsError
+from cps_controller.runtime.rtsetup import RealtimeSession
+from cps_controller.runtime.stats import CHANNELS, CycleStats
+from cps_controller.runtime.wiring import build_service
+
+log = structlog.get_logger("cps_controller.run")
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """--interface / --channel / --set, shared by run and plant."""
+    parser.add_argument("--interface", help="python-can interface (overrides bus.interface)")
+    parser.add_argument("--channel", help="bus channel (overrides bus.channel), "
+                        "e.g. can0, vcan0, ws://127.0.0.1:54701/")
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a config value by dotted path (repeatable)",
+    )
+
+
+def with_bus(cfg: CpsConfig, interface: str | None, channel: str | None) -> CpsConfig:
+    """The config with the command line's bus choice applied (re-validated)."""
+    update: dict[str, Any] = {}
+    if interface:
+        update["interface"] = interface
+    if channel:
+        update["channel"] = channel
+    if not update:
+        return cfg
+    bus = type(cfg.bus).model_validate({**cfg.bus.model_dump(), **update})
+    return cfg.model_copy(update={"bus": bus})
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser("run", help="run the controller on a live CAN bus")
+    parser.add_argument("--config", type=Path, required=True, help="parameter file (TOML)")
+    add_bus_arguments(parser)
+    parser.add_argument("--no-rt", action="store_true",
+                        help="skip the real-time measures (SCHED_FIFO, mlockall, ...)")
+    parser.add_argument("--max-cycles", type=int, default=None,
+                        help="stop after this many cycles (tests, benchmarks)")
+    parser.add_argument("--timing-dump", type=Path, default=None,
+                        help="at exit, write the stats ring's per-cycle samples (ns) as .npy, "
+                        "one row per channel: lateness, compute, drain, decode, step, encode, send "
+                        "(benchmarks; size the ring with runtime.stats_interval_s)")
+    parser.set_defaults(func=run)
+
+
+def dump_timing(path: Path, stats: CycleStats) -> None:
+    """Save the stats ring (ns per cycle) to ``path`` (.npy): one row per channel, CHANNELS order."""
+    try:
+        np.save(path, np.stack([stats.channel(name) for name in CHANNELS]))
+    except OSError as err:
+        raise CpsError(f"{path}: cannot write the timing dump: {err.strerror or err}") from err
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = with_bus(load_config(args.config, args.overrides), args.interface, args.channel)
+    service = build_service(cfg)  # raises CpsError before any cycle: exit 2 via the CLI
+    log.info("controller_ready", config=str(args.config), name=cfg.name,
+             interface=cfg.bus.interface, channel=cfg.bus.channel,
+             period_ms=cfg.cycle.period_ms)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        service.request_stop(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    session = RealtimeSession(cfg.runtime)
+    try:
+        if not args.no_rt:
+            for outcome in session.apply():
+                log.info("rt_setup", **outcome.as_fields())
+        log.info("rt_setup", **session.pause_gc().as_fields())
+        service.run(max_cycles=args.max_cycles)
+        if args.timing_dump is not None:
+            dump_timing(args.timing_dump, service.executor.stats)
+    finally:
+        session.release()
+        service.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    log.info("controller_stopped", reason=service.stop_reason or "max_cycles",
+             bus_errors=service.counters.bus_errors, overruns=service.executor.counters.overruns)
+    return 0

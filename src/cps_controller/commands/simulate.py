@@ -1,0 +1,78 @@
+"""``cps-controller simulate SCENARIO``: controller + simulated excavator in lockstep.
+
+Writes DIR/traffic.blf (every frame, simulated time), series.csv, summary.json and figure.png.
+Exit 0, or 1 when a safety invariant was violated during the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from cps_controller.progress import ProgressBar
+from cps_controller.sim import load_run, run_lockstep, write_outputs
+
+log = structlog.get_logger("cps_controller.simulate")
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="run a scenario: controller and simulated excavator on the in-process virtual bus",
+        description=(
+            "Deterministic lockstep run of SCENARIO (a name from config/scenarios/ or a path). "
+            "--set key=value overrides the parameter file by dotted path; prefix scenario. "
+            "to override the scenario file (e.g. scenario.duration_s=3)."
+        ),
+    )
+    parser.add_argument("scenario", help="scenario name (compressive, tensile, ...) or file")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="parameter file instead of the scenario's own")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override a value (repeatable)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default runs/SCENARIO)")
+    parser.add_argument("--no-figure", action="store_true", help="skip figure.png")
+    parser.set_defaults(func=run)
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    """The few lines an engineer reads first."""
+    rows = [
+        ("scenario", summary["scenario"]),
+        ("simulated / wall time", f"{summary['simulated_time_s']:.2f} s / "
+                                  f"{summary['wall_time_s']:.2f} s "
+                                  f"({summary['speed_factor']:.1f}x real time)"),
+        ("states entered", " -> ".join(summary["states_sequence"])),
+        ("transitions", str(summary["transition_count"])),
+        ("velocity error rms / max", f"{summary['velocity_rms_error_mm_s']:.1f} / "
+                                     f"{summary['max_velocity_error_mm_s']:.1f} mm/s"),
+        ("chamber pressure min / max", f"{summary['min_pressure_bar']:.2f} / "
+                                       f"{summary['max_pressure_bar']:.1f} bar"),
+        ("cavitation events", str(summary["cavitation_events"])),
+        ("supply energy CPS / APV / REG", f"{summary['energy_cps_J'] / 1e3:.2f} / "
+                                          f"{summary['energy_apv_J'] / 1e3:.2f} / "
+                                          f"{summary['energy_reg_J'] / 1e3:.2f} kJ"),
+        ("faults", ", ".join(summary["faults"]) or "none"),
+        ("invariant violations", str(summary["invariant_violations"])),
+    ]
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario, cfg = load_run(args.scenario, args.overrides, args.config)
+    out_dir = args.out if args.out is not None else Path("runs") / scenario.name
+    bar = ProgressBar(scenario.duration_s, f"simulate {scenario.name}")
+    result = run_lockstep(scenario, cfg, progress=bar.update)
+    bar.close()
+    written = write_outputs(result, out_dir, figure=not args.no_figure)
+    print(summary_table(result.summary))
+    print(f"wrote {', '.join(str(p) for p in written)}")
+    violations = result.summary["invariant_violations"]
+    log.info("simulation_finished", scenario=scenario.name, out_dir=str(out_dir),
+             invariant_violations=violations, speed_factor=result.summary["speed_factor"])
+    return 1 if violations else 0

@@ -1,0 +1,130 @@
+"""Table 1 of the paper as data: the six states, their valve patterns and metering parameters.
+
+Valve indices everywhere in the core: PA = 0, AT = 1, PB = 2, BT = 3 (the order of
+``Outputs.currents_ma()``). Chambers: A = (PA, AT), B = (PB, BT).
+
+| state | v_d | V_PA | V_AT | V_PB | V_BT | area | metering dp |
+|-------|-----|------|------|------|------|------|-------------|
+| O     | 0   | 0    | 0    | 0    | 0    | -    | -           |
+| I_R   | > 0 | xi   | 0    | 1    | 0    | A_P  | p_S - p_A   |
+| I_F   | > 0 | xi   | 0    | 0    | 1    | A_P  | p_S - p_A   |
+| II    | < 0 | 0    | xi   | 0    | 1    | A_P  | p_A - p_T   |
+| III   | < 0 | 0    | 1    | xi   | 0    | A_R  | p_S - p_B   |
+| IV    | > 0 | 0    | 1    | 0    | xi   | A_R  | p_B - p_T   |
+
+The plain selection (:func:`table1_state`) is the paper's: F > F_0 driving when extending
+(I_R while F < p_S (A_P - A_R) and rapid mode is on, else I_F), braking when retracting (II);
+F <= F_0 braking when extending (IV), driving when retracting (III). F = F_0 exactly (the unloaded
+rod at rest with both chambers at the lifted tank pressure) therefore starts an extension in IV,
+as the paper describes.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from typing import NamedTuple
+
+from cps_controller.core.force import ForceBands
+from cps_controller.core.types import ControlState
+
+__all__ = [
+    "AT",
+    "BT",
+    "DIRECTED_TRANSITIONS",
+    "MOVING_STATES",
+    "PA",
+    "PB",
+    "STATE_TABLE",
+    "VALVE_NAMES",
+    "DpKind",
+    "Role",
+    "StateSpec",
+    "holds_force",
+    "table1_state",
+]
+
+PA, AT, PB, BT = 0, 1, 2, 3
+VALVE_NAMES = ("PA", "AT", "PB", "BT")
+
+
+class Role(IntEnum):
+    """What a valve does in a state."""
+
+    CLOSED = 0
+    OPEN = 1  # fully open, I_max
+    METER = 2  # metering, xi from the characteristic's inverse
+
+
+class DpKind(IntEnum):
+    """Which pressure difference the metering valve sees."""
+
+    NONE = 0
+    SUPPLY_TO_A = 1  # p_S - p_A
+    A_TO_TANK = 2  # p_A - p_T
+    SUPPLY_TO_B = 3  # p_S - p_B
+    B_TO_TANK = 4  # p_B - p_T
+
+
+class StateSpec(NamedTuple):
+    """One row of Table 1."""
+
+    state: ControlState
+    direction: int  # +1 extend, -1 retract, 0 standstill
+    driving: bool  # True: power from supply (Q_I, Q_III); False: braking (Q_II, Q_IV)
+    roles: tuple[Role, Role, Role, Role]  # PA, AT, PB, BT
+    metering_valve: int  # index, -1 for O
+    piston_side: bool  # metering area A_P (True) or A_R (False)
+    dp_kind: DpKind
+
+
+_C, _O, _M = Role.CLOSED, Role.OPEN, Role.METER
+S = ControlState
+STATE_TABLE: dict[ControlState, StateSpec] = {
+    S.O: StateSpec(S.O, 0, False, (_C, _C, _C, _C), -1, True, DpKind.NONE),
+    S.I_R: StateSpec(S.I_R, 1, True, (_M, _C, _O, _C), PA, True, DpKind.SUPPLY_TO_A),
+    S.I_F: StateSpec(S.I_F, 1, True, (_M, _C, _C, _O), PA, True, DpKind.SUPPLY_TO_A),
+    S.II: StateSpec(S.II, -1, False, (_C, _M, _C, _O), AT, True, DpKind.A_TO_TANK),
+    S.III: StateSpec(S.III, -1, True, (_C, _O, _M, _C), PB, False, DpKind.SUPPLY_TO_B),
+    S.IV: StateSpec(S.IV, 1, False, (_C, _O, _C, _M), BT, False, DpKind.B_TO_TANK),
+}
+MOVING_STATES = (S.I_R, S.I_F, S.II, S.III, S.IV)
+
+# The nine pairs of NOTES.md (Table 1's meaning), both directions: the only changes between the
+# six states the core makes. A reversal of v_d passes through O.
+_PAIRS = (
+    (S.O, S.I_R), (S.O, S.I_F), (S.O, S.II), (S.O, S.III), (S.O, S.IV),
+    (S.I_R, S.I_F), (S.I_R, S.IV), (S.I_F, S.IV), (S.II, S.III),
+)  # fmt: skip
+DIRECTED_TRANSITIONS: tuple[tuple[ControlState, ControlState], ...] = tuple(
+    t for a, b in _PAIRS for t in ((a, b), (b, a))
+)
+
+
+# Rounding of p_A A_P - p_B A_R with both chambers at p_T must not count as F > F_0.
+_F0_TOLERANCE_N = 1e-6
+
+
+def table1_state(extend: bool, force_n: float, bands: ForceBands, rapid: bool) -> ControlState:
+    """The paper's plain choice of state for a moving command (no hysteresis, no memory)."""
+    above_f0 = force_n > bands.f0_n + _F0_TOLERANCE_N
+    if extend:
+        if above_f0:
+            return S.I_R if rapid and force_n < bands.rapid_max_n else S.I_F
+        return S.IV
+    return S.II if above_f0 else S.III
+
+
+def holds_force(state: ControlState, force_n: float, bands: ForceBands) -> bool:
+    """False when F is beyond the outer limit of the state's band in Table 1.
+
+    Only the outer limits count: beyond them no valve setting of the state can hold the load
+    (the metering pressure drop vanishes). The F_0 side of a band is the state machine's
+    business: transition management holds a state a little past F_0 on purpose (hysteresis).
+    """
+    if state is S.I_R:
+        return force_n < bands.rapid_max_n
+    if state is S.I_F or state is S.II:
+        return force_n < bands.force_max_n
+    if state is S.III or state is S.IV:
+        return force_n > bands.min_n
+    return True

@@ -1,0 +1,139 @@
+"""Transition management between the states of Table 1 (our design; see docs/transitions.md).
+
+The paper's switching (Sec. 3.3) changes state the moment F crosses a band limit and swaps the
+valves of a chamber in one step. That gives pressure transients (velocity spikes) at every change
+and, with inertia and valve lag, toggling between a braking and a driving state (Fig. 6a).
+With ``transitions.enabled`` this module adds five measures; with it off the core switches
+exactly as the paper does (plain Table 1 each cycle, valves swapped in one cycle, no ramp):
+
+1. Loss-aware driving/braking limit. A braking state (IV extending, II retracting) moves the
+   drive with both chambers on the tank line, so it can only reach v_d if the load overcomes the
+   losses of the fully open valves at that speed: loss(v) = p_N (A_P^3 + A_R^3) v^2 / Q_full^2
+   (the flows A_P v and A_R v through fully open valves; Q_full is the characteristic's flow at
+   I_max and p_N). The same loss lowers the force I_R can hold at speed. The limits between
+   states are therefore F_0 - loss (extending) / F_0 + loss (retracting) and
+   p_S (A_P - A_R) - loss for I_R -> I_F, instead of F_0 and p_S (A_P - A_R).
+2. Evidence-based exit from braking. In a braking state the measured F can never cross F_0 (the
+   tank-side chamber sucks, the other pushes out), so waiting for F > F_0 would keep the drive in
+   a state that cannot reach v_d. A braking state is left for the driving one when F clearly
+   crossed (by the hysteresis) *or* when its metering valve saturated (fully open and still too
+   slow) while F is above the loss-aware limit.
+3. Force hysteresis ``force_hysteresis_kn`` (h): driving -> braking needs F a further h past the
+   loss-aware limit; I_F -> I_R needs F h below the level that sends I_R to I_F.
+4. Minimum dwell ``min_dwell_ms``: no change between two moving states before the present one has
+   lasted that long (stopping, faults and reversals are never delayed). Dwell bounds the rate of
+   any residual toggling; hysteresis removes its cause.
+5. Cross-over window ``crossover_ms`` and metering ramp-in ``opening_ramp_ms``: when the open valve
+   of a chamber moves to its partner (e.g. PB -> BT at I_R -> I_F), the new valve opens at once
+   and the old one is held for at most the window, so the chamber is never blocked while the
+   piston moves (a blocked chamber spikes or cavitates); the overlap is reported (event, flag
+   CROSSOVER). A valve that takes the metering role moves from its previous opening to its
+   target at no more than 1 / ramp per cycle during the first ramp cycles, so a change of state
+   neither slams a metering valve open nor shut.
+
+Entering motion from O uses the plain Table 1 choice: at rest no flow passes and there are no
+losses, so the unloaded rod with lifted tank pressure (F = F_0) starts extending in IV and
+leaves it for I_R once IV's metering valve saturates, as the paper describes.
+"""
+
+from __future__ import annotations
+
+import math
+
+from cps_controller.config import CpsConfig
+from cps_controller.core.force import ForceBands
+from cps_controller.core.quadrant import table1_state
+from cps_controller.core.types import ControlState
+from cps_controller.valvemap import ValveCharacteristicModel
+
+__all__ = ["TransitionManager"]
+
+S = ControlState
+_EXTENDING = frozenset((S.I_R, S.I_F, S.IV))
+_DRIVING = frozenset((S.I_R, S.I_F, S.III))
+
+
+class TransitionManager:
+    """State selection with hysteresis and dwell, and the window/ramp lengths. Real-time safe."""
+
+    __slots__ = (
+        "crossover_cycles",
+        "dwell_cycles",
+        "enabled",
+        "hysteresis_n",
+        "loss_coeff_n_s2_m2",
+        "ramp_cycles",
+        "rapid",
+    )
+
+    def __init__(self, cfg: CpsConfig, characteristic: ValveCharacteristicModel) -> None:
+        t = cfg.transitions
+        period_ms = cfg.cycle.period_ms
+        self.enabled = t.enabled
+        self.rapid = t.rapid_mode_enabled
+        # Lengths in whole cycles; the cross-over window is rounded down so it never exceeds
+        # the configured time, the dwell up so it never falls short of it.
+        self.crossover_cycles = math.floor(t.crossover_ms / period_ms + 1e-9) if t.enabled else 0
+        self.dwell_cycles = math.ceil(t.min_dwell_ms / period_ms - 1e-9) if t.enabled else 0
+        self.ramp_cycles = round(t.opening_ramp_ms / period_ms) if t.enabled else 0
+        self.hysteresis_n = t.force_hysteresis_n if t.enabled else 0.0
+        a_p = cfg.cylinder.piston_area_m2
+        a_r = cfg.cylinder.rod_area_m2
+        p_n = cfg.valves.nominal_pressure_drop_pa
+        q_full = characteristic.flow_m3_s(characteristic.max_current_ma, p_n)
+        if t.enabled and q_full > 0.0 and math.isfinite(q_full):
+            self.loss_coeff_n_s2_m2 = p_n * (a_p**3 + a_r**3) / (q_full * q_full)
+        else:
+            self.loss_coeff_n_s2_m2 = 0.0
+
+    def loss_n(self, velocity_m_s: float) -> float:
+        """Force lost in the fully open valves at ``velocity_m_s`` (N, >= 0)."""
+        return self.loss_coeff_n_s2_m2 * velocity_m_s * velocity_m_s
+
+    def select(
+        self,
+        previous: ControlState,
+        dwell_cycles: int,
+        velocity_m_s: float,
+        force_n: float,
+        bands: ForceBands,
+        saturated: bool,
+        no_pressure_drop: bool,
+    ) -> ControlState:
+        """The state for this cycle among O and the five moving states.
+
+        ``previous`` must be O or a moving state; ``saturated`` / ``no_pressure_drop`` are the
+        previous cycle's metering verdicts in ``previous``. A reversal of v_d returns O (one
+        cycle at standstill, all valves closed) before the new direction is entered.
+        """
+        if velocity_m_s == 0.0:
+            return S.O
+        extend = velocity_m_s > 0.0
+        if previous is S.O:
+            return table1_state(extend, force_n, bands, self.rapid)
+        if (previous in _EXTENDING) is not extend:
+            return S.O
+        if not self.enabled:
+            return table1_state(extend, force_n, bands, self.rapid)
+        if dwell_cycles + 1 < self.dwell_cycles:  # cycles already spent, entry included
+            return previous
+        loss = self.loss_coeff_n_s2_m2 * velocity_m_s * velocity_m_s
+        h = self.hysteresis_n
+        # Margin towards driving: > 0 means the load needs supply power at this direction.
+        margin = force_n - bands.f0_n if extend else bands.f0_n - force_n
+        rapid_limit = bands.rapid_max_n - loss
+        if previous in _DRIVING:
+            if margin < -(loss + h):
+                return S.IV if extend else S.II
+            if previous is S.I_R and (
+                not self.rapid or no_pressure_drop or force_n > rapid_limit - h
+            ):
+                return S.I_F
+            if previous is S.I_F and self.rapid and force_n < rapid_limit - 2.0 * h:
+                return S.I_R
+            return previous
+        if margin > h or ((saturated or no_pressure_drop) and margin > -loss):
+            if not extend:
+                return S.III
+            return S.I_R if self.rapid and force_n < rapid_limit - h else S.I_F
+        return previous

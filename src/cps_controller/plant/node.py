@@ -1,0 +1,179 @@
+"""The plant as a CAN node: valve drivers in, sensor frames out; lockstep-friendly, no bus.
+
+A simulator (or a live bench) owns the bus and the clock and calls, per 1.5 ms cycle::
+
+    for msg in frames_from_controller: node.on_frame(msg, t)
+    out = node.sense(t)          # CPS_ChamberPressures + CPS_Position, CPS_SupplyPressures /10 ms
+    node.advance(t)              # integrate [t, t + period] with the drivers' currents
+
+(:meth:`cycle` does ``sense`` then ``advance``.) The valve drivers hold the last valid
+CPS_ValveCurrents; a frame the receiver rejects (CRC, counter, range) is ignored; without a
+valid frame for ``driver_timeout_ms`` every driver de-energises (0 mA: the seat valves close).
+Sensor noise and offset come from a seeded RNG; sensor faults are scripted events.
+Real-time safe: the cycle methods never raise for frames or times.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+
+from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.config import BAR_TO_PA, CpsConfig
+from cps_controller.errors import ConfigError
+from cps_controller.plant.model import Plant
+from cps_controller.plant.scenario import SensorFaultEvent
+from cps_controller.plant.valves import Currents
+
+SUPPLY_PERIOD_S = 0.010
+STATUS_OK, STATUS_ERROR = 0, 1
+_EPS_S = 1e-9
+_OFF: Currents = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(slots=True)
+class NodeCounters:
+    """What the node's drivers saw: accepted/rejected current frames, timed-out cycles."""
+
+    currents_accepted: int = 0
+    currents_rejected: int = 0
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
+    other_frames: int = 0
+    driver_timeout_cycles: int = 0
+
+
+class PlantNode:
+    """Wraps a :class:`Plant` with valve drivers and sensors speaking the CAN contract.
+
+    ``load_at(t)`` is the external load (N, compressive positive), evaluated mid-step.
+    ``sensor_faults`` are scenario events applied to the chamber frame.
+    """
+
+    def __init__(
+        self,
+        cfg: CpsConfig,
+        contract: Contract,
+        plant: Plant,
+        load_at: Callable[[float], float] | None = None,
+        sensor_faults: Sequence[SensorFaultEvent] = (),
+    ) -> None:
+        if cfg.plant is None:
+            raise ConfigError(f"{cfg.name}: the plant node needs a [plant] section")
+        self.plant = plant
+        self.period_s = cfg.cycle.period_s
+        self.driver_timeout_s = cfg.plant.driver_timeout_ms * 1e-3
+        self.noise_bar = cfg.plant.sensor_noise_bar
+        self.offset_bar = cfg.plant.sensor_offset_bar
+        self.rng = random.Random(cfg.plant.seed)
+        self.load_at = load_at
+        self.sensor_faults = tuple(sorted(sensor_faults, key=lambda e: e.t_s))
+        self._currents_rx = contract.receiver("currents")
+        self._currents_id = contract.message("currents").frame_id
+        self._chamber = contract.sender("chamber")
+        self._supply = contract.sender("supply")
+        self._position = contract.sender("position")
+        self._next_supply_s = 0.0
+        self._last_valid_s: float | None = None
+        self._commanded: Currents = _OFF
+        self._stuck_bar: dict[str, float] = {}
+        self.counters = NodeCounters()
+        self.driver_currents_ma: Currents = _OFF
+
+    # -- inputs ------------------------------------------------------------------------------
+
+    def on_frame(self, msg: can.Message, time_s: float) -> None:
+        """Offer a frame seen on the bus at ``time_s``; only valid CPS_ValveCurrents count."""
+        if msg.arbitration_id != self._currents_id or msg.is_extended_id:
+            self.counters.other_frames += 1
+            return
+        result = self._currents_rx.accept(msg, time_s)
+        if isinstance(result, Accepted):
+            v = result.values
+            self._commanded = (v["current_pa"], v["current_at"], v["current_pb"], v["current_bt"])
+            self._last_valid_s = time_s
+            self.counters.currents_accepted += 1
+        else:
+            self.counters.currents_rejected += 1
+            reason = str(result.reason)
+            self.counters.rejected_by_reason[reason] = (
+                self.counters.rejected_by_reason.get(reason, 0) + 1
+            )
+
+    def currents_at(self, time_s: float) -> Currents:
+        """What the drivers apply at ``time_s``: the last valid command, or 0 mA after timeout."""
+        last = self._last_valid_s
+        if last is None or time_s - last > self.driver_timeout_s + _EPS_S:
+            return _OFF
+        return self._commanded
+
+    # -- outputs -----------------------------------------------------------------------------
+
+    def _pressure_bar(self, pressure_pa: float) -> float:
+        value = pressure_pa / BAR_TO_PA + self.offset_bar
+        if self.noise_bar > 0.0:
+            value += self.rng.gauss(0.0, self.noise_bar)
+        return value
+
+    def _chamber_values(self, time_s: float) -> dict[str, float]:
+        p = self.plant
+        values = {
+            "pressure_a": self._pressure_bar(p.pressure_a_pa),
+            "pressure_b": self._pressure_bar(p.pressure_b_pa),
+            "status_a": STATUS_OK,
+            "status_b": STATUS_OK,
+        }
+        for event in self.sensor_faults:
+            if event.t_s > time_s + _EPS_S:
+                break
+            key = "pressure_" + event.chamber
+            if event.mode == "error":
+                values["status_" + event.chamber] = STATUS_ERROR
+            elif event.mode == "stuck":
+                values[key] = self._stuck_bar.setdefault(key, values[key])
+            else:
+                values[key] = event.value_bar
+        return values
+
+    def sense(self, time_s: float) -> list[can.Message]:
+        """Frames measured at ``time_s``: chamber and position every call, supply every 10 ms."""
+        p = self.plant
+        frames = [
+            self._chamber.frame(self._chamber_values(time_s), time_s),
+            self._position.frame(
+                {"position": p.position_m * 1e3, "velocity": p.velocity_m_s * 1e3}, time_s
+            ),
+        ]
+        if time_s + _EPS_S >= self._next_supply_s:
+            while self._next_supply_s <= time_s + _EPS_S:
+                self._next_supply_s += SUPPLY_PERIOD_S
+            frames.append(
+                self._supply.frame(
+                    {
+                        "pressure_s": self._pressure_bar(p.pressure_s_pa),
+                        "pressure_t": self._pressure_bar(p.pressure_t_pa),
+                        "status_s": STATUS_OK,
+                        "status_t": STATUS_OK,
+                    },
+                    time_s,
+                )
+            )
+        return frames
+
+    def advance(self, time_s: float) -> None:
+        """Integrate the plant over [time_s, time_s + period] with the drivers' currents."""
+        currents = self.currents_at(time_s)
+        if currents is _OFF and self._last_valid_s is not None:
+            self.counters.driver_timeout_cycles += 1
+        self.driver_currents_ma = currents
+        dt = self.period_s
+        load_n = 0.0 if self.load_at is None else self.load_at(time_s + 0.5 * dt)
+        self.plant.step(dt, currents, load_n)
+
+    def cycle(self, time_s: float) -> list[can.Message]:
+        """``sense(time_s)`` then ``advance(time_s)``; returns the sensed frames."""
+        frames = self.sense(time_s)
+        self.advance(time_s)
+        return frames

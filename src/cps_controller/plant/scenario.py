@@ -1,0 +1,231 @@
+"""Scenario files: what the operator does, what loads the machine, what goes wrong, and when.
+
+A scenario is a TOML file in ``config/scenarios/`` validated by :class:`Scenario` (unknown keys
+rejected, frozen). ``config`` names the parameter file relative to the scenario file;
+``overrides`` are ``key.path=value`` strings applied to it. Engineering units in the file
+(mm, mm/s, kN, bar, s, deg); the ``*_profile``/``build_*`` helpers convert to SI.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from cps_controller.config import (
+    BAR_TO_PA,
+    KN_TO_N,
+    MM_TO_M,
+    CpsConfig,
+    apply_overrides,
+    format_validation_error,
+    load_config,
+    read_toml,
+)
+from cps_controller.errors import ConfigError, ScenarioError
+from cps_controller.plant.loads import Breakpoint, GravityLoad, RampProfile
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RampPoint(_Model):
+    """From ``t_s`` on, ramp to ``value`` within ``ramp_s``."""
+
+    t_s: float = Field(ge=0)
+    value: float
+    ramp_s: float = Field(default=0.0, ge=0)
+
+
+def _ordered(points: list[RampPoint], what: str) -> None:
+    times = [p.t_s for p in points]
+    if times != sorted(times):
+        raise ValueError(f"{what} breakpoints must be in time order, got t_s = {times}")
+
+
+class VelocityTrajectory(_Model):
+    """Piecewise velocity with ramps (``value`` in mm/s, positive extends)."""
+
+    kind: Literal["velocity"]
+    segments: list[RampPoint] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _check(self) -> VelocityTrajectory:
+        _ordered(self.segments, "trajectory")
+        return self
+
+
+class SinusoidTrajectory(_Model):
+    """v_d = amplitude * sin(2 pi (t - start) / period + phase) from start_s to stop_s, else 0."""
+
+    kind: Literal["sinusoid"]
+    amplitude_mm_s: float = Field(gt=0, le=5000)
+    period_s: float = Field(gt=0)
+    start_s: float = Field(default=0.0, ge=0)
+    stop_s: float = Field(gt=0)
+    phase_deg: float = 0.0
+
+    @model_validator(mode="after")
+    def _check(self) -> SinusoidTrajectory:
+        if self.stop_s <= self.start_s:
+            raise ValueError(f"stop_s = {self.stop_s} must be after start_s = {self.start_s}")
+        return self
+
+
+class PositionTrajectory(_Model):
+    """Position targets (mm) followed by the operator model (reaction delay, gain, limit)."""
+
+    kind: Literal["position"]
+    targets: list[RampPoint] = Field(min_length=1)
+    reaction_delay_s: float = Field(default=0.2, ge=0, le=5)
+    gain_per_s: float = Field(default=2.0, gt=0, le=100)
+    deflection_limit_percent: float = Field(default=100.0, gt=0, le=100)
+
+    @model_validator(mode="after")
+    def _check(self) -> PositionTrajectory:
+        _ordered(self.targets, "targets")
+        return self
+
+
+Trajectory = Annotated[
+    VelocityTrajectory | SinusoidTrajectory | PositionTrajectory, Field(discriminator="kind")
+]
+
+
+class GravityModel(_Model):
+    """F(x) = -peak_force * cos(theta(x)), theta linear in x (see plant.loads.GravityLoad)."""
+
+    peak_force_kn: float = Field(ge=0, le=10_000)
+    angle_retracted_deg: float = Field(ge=-180, le=180)
+    angle_extended_deg: float = Field(ge=-180, le=180)
+
+
+class LoadProfile(_Model):
+    """External force breakpoints (``value`` in kN, compressive positive) and optional gravity."""
+
+    segments: list[RampPoint] = Field(default_factory=list)
+    gravity: GravityModel | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> LoadProfile:
+        _ordered(self.segments, "load")
+        return self
+
+
+class SensorFaultEvent(_Model):
+    """At ``t_s`` a chamber transducer fails: status error, stuck value, or out of range."""
+
+    kind: Literal["sensor_fault"]
+    t_s: float = Field(ge=0)
+    chamber: Literal["a", "b"]
+    mode: Literal["error", "stuck", "out_of_range"]
+    value_bar: float = Field(default=500.0, ge=0, le=1000, description="out_of_range reading")
+
+
+class JoystickLossEvent(_Model):
+    """At ``t_s`` the joystick stops sending (``drop``) or sends Enable = 0 (``release``)."""
+
+    kind: Literal["joystick_loss"]
+    t_s: float = Field(ge=0)
+    mode: Literal["drop", "release"] = "drop"
+
+
+Event = Annotated[SensorFaultEvent | JoystickLossEvent, Field(discriminator="kind")]
+
+
+class InitialState(_Model):
+    """Initial piston position and chamber pressures (absolute; default: tank pressure)."""
+
+    position_mm: float = Field(default=0.0, ge=0)
+    pressure_a_bar: float | None = Field(default=None, ge=0, le=500)
+    pressure_b_bar: float | None = Field(default=None, ge=0, le=500)
+
+
+class Scenario(_Model):
+    """One scenario file."""
+
+    name: str = Field(min_length=1)
+    description: str = ""
+    config: Path
+    duration_s: float = Field(gt=0, le=3600)
+    initial: InitialState = Field(default_factory=InitialState)
+    trajectory: Trajectory
+    load: LoadProfile = Field(default_factory=LoadProfile)
+    events: list[Event] = Field(default_factory=list)
+    overrides: list[str] = Field(default_factory=list)
+    source_path: Path = Field(default=Path("."), exclude=True, description="set by the loader")
+
+    @property
+    def config_path(self) -> Path:
+        """The parameter file, resolved against the scenario file's folder."""
+        if self.config.is_absolute():
+            return self.config
+        return (self.source_path.resolve().parent / self.config).resolve()
+
+    def load_parameters(self, extra_overrides: list[str] | None = None) -> CpsConfig:
+        """The scenario's parameter set with its overrides, then ``extra_overrides``, applied."""
+        try:
+            cfg = load_config(self.config_path, [*self.overrides, *(extra_overrides or [])])
+        except ConfigError as err:
+            raise ScenarioError(f"{self.source_path}: config {self.config}: {err}") from err
+        if cfg.plant is None:
+            raise ScenarioError(
+                f"{self.source_path}: config {self.config} has no [plant] section to simulate"
+            )
+        return cfg
+
+    def joystick_loss(self) -> JoystickLossEvent | None:
+        """The first joystick-loss event, if any."""
+        for event in self.events:
+            if isinstance(event, JoystickLossEvent):
+                return event
+        return None
+
+    def sensor_faults(self) -> list[SensorFaultEvent]:
+        return [e for e in self.events if isinstance(e, SensorFaultEvent)]
+
+    # -- SI profiles ------------------------------------------------------------------------
+
+    def load_profile_n(self) -> RampProfile:
+        """External load force (N, compressive positive) over time."""
+        return RampProfile(
+            [Breakpoint(p.t_s, p.value * KN_TO_N, p.ramp_s) for p in self.load.segments]
+        )
+
+    def gravity_load(self, cfg: CpsConfig) -> GravityLoad | None:
+        g = self.load.gravity
+        if g is None:
+            return None
+        return GravityLoad(
+            g.peak_force_kn * KN_TO_N,
+            math.radians(g.angle_retracted_deg),
+            math.radians(g.angle_extended_deg),
+            cfg.cylinder.stroke_m,
+        )
+
+    def initial_pressures_pa(self) -> tuple[float | None, float | None]:
+        a, b = self.initial.pressure_a_bar, self.initial.pressure_b_bar
+        return (None if a is None else a * BAR_TO_PA, None if b is None else b * BAR_TO_PA)
+
+    @property
+    def initial_position_m(self) -> float:
+        return self.initial.position_mm * MM_TO_M
+
+
+def load_scenario(path: Path | str, overrides: list[str] | None = None) -> Scenario:
+    """Read and validate a scenario file; ``overrides`` (``key.path=value``) apply to its fields.
+
+    Raises ScenarioError naming the file and the field at fault.
+    """
+    path = Path(path)
+    try:
+        data: dict[str, Any] = apply_overrides(read_toml(path), overrides or [])
+    except ConfigError as err:
+        raise ScenarioError(f"scenario {err}") from err
+    try:
+        return Scenario.model_validate({**data, "source_path": path})
+    except ValidationError as err:
+        raise ScenarioError(format_validation_error(str(path), err)) from err

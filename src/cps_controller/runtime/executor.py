@@ -1,0 +1,193 @@
+"""The cyclic executor: absolute deadlines on an integer-ns grid, overrun accounting.
+
+Deadlines are ``origin_ns + slot * period_ns``: computed from the slot index, never by adding
+up measured durations, so the loop cannot drift. The clock sleeps (then spins) to each deadline
+and the body runs once. A cycle is an *overrun* when it starts later than ``late_tolerance_ns``
+after its deadline, or when its body takes longer than one period. Overruns are counted, and
+the loop re-aligns to the grid: slots whose deadline already lies more than the tolerance in
+the past are skipped (counted as missed), never caught up in a burst and never accumulated as
+drift. ``safe_after_overruns`` consecutive overruns raise :attr:`FaultFlag.OVERRUN` in the
+tick's ``external_faults`` (the core goes SAFE); as many consecutive on-time cycles clear it.
+
+The executor raises nothing once :meth:`CyclicExecutor.run` is running, except what the body
+raises: the body (the controller service) is responsible for turning its faults into flags.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from cps_controller.core.types import FaultFlag
+from cps_controller.runtime.clock import Clock
+from cps_controller.runtime.stats import CycleStats
+
+
+@dataclass(slots=True)
+class Tick:
+    """The executor's view of the cycle being run; one instance, updated in place.
+
+    Attributes:
+        slot: grid index since the loop started (deadline = origin + slot * period), >= 0.
+        cycles: cycles actually run before this one (slot minus skipped slots).
+        deadline_ns: this cycle's deadline on the clock's axis, ns.
+        start_ns: when the body was entered, ns.
+        lateness_ns: start minus deadline, ns (>= 0 on a real clock).
+        time_s: deadline relative to the loop's origin, s (the grid time of this cycle).
+        external_faults: FaultFlag bits the runtime asserts this cycle (OVERRUN).
+    """
+
+    slot: int = 0
+    cycles: int = 0
+    deadline_ns: int = 0
+    start_ns: int = 0
+    lateness_ns: int = 0
+    time_s: float = 0.0
+    external_faults: int = 0
+
+
+@dataclass(slots=True)
+class ExecutorCounters:
+    """Totals since the loop started."""
+
+    cycles: int = 0
+    overruns: int = 0  # cycles counted as overrun (late start or long compute, once each)
+    late_starts: int = 0
+    long_computes: int = 0
+    missed_slots: int = 0  # grid slots skipped while re-aligning
+    consecutive_overruns: int = 0
+    consecutive_on_time: int = 0
+    overrun_fault_raised: int = 0  # times FaultFlag.OVERRUN was raised
+
+
+CycleBody = Callable[[Tick], None]
+"""The work of one cycle; reads the tick, writes phase times into the stats' ``phase_ns``."""
+
+IntervalHook = Callable[[CycleStats, ExecutorCounters], None]
+"""Called once per stats interval, after a cycle's body, with that interval's samples."""
+
+
+class CyclicExecutor:
+    """Runs a body once per period on absolute deadlines of an injected clock.
+
+    Args:
+        clock: where time comes from and how to wait (:mod:`cps_controller.runtime.clock`).
+        period_ns: cycle period, ns, > 0 (1.5 ms = 1_500_000).
+        late_tolerance_ns: a start later than this after the deadline is an overrun, ns, >= 0.
+        safe_after_overruns: consecutive overruns that raise FaultFlag.OVERRUN, >= 1.
+        stats: ring of per-cycle timings; sized to one stats interval.
+        stats_interval_ns: how often ``on_interval`` is called, ns of grid time, > 0.
+        on_interval: the once-per-interval hook (the structlog line), or None.
+    """
+
+    def __init__(
+        self,
+        clock: Clock,
+        period_ns: int,
+        late_tolerance_ns: int,
+        safe_after_overruns: int,
+        stats: CycleStats,
+        stats_interval_ns: int,
+        on_interval: IntervalHook | None = None,
+    ) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"period_ns = {period_ns} must be > 0")
+        if late_tolerance_ns < 0:
+            raise ValueError(f"late_tolerance_ns = {late_tolerance_ns} must be >= 0")
+        if safe_after_overruns < 1:
+            raise ValueError(f"safe_after_overruns = {safe_after_overruns} must be >= 1")
+        if stats_interval_ns <= 0:
+            raise ValueError(f"stats_interval_ns = {stats_interval_ns} must be > 0")
+        self.clock = clock
+        self.period_ns = period_ns
+        self.late_tolerance_ns = late_tolerance_ns
+        self.safe_after_overruns = safe_after_overruns
+        self.stats = stats
+        self.interval_slots = max(1, stats_interval_ns // period_ns)
+        self.on_interval = on_interval
+        self.counters = ExecutorCounters()
+        self.tick = Tick()
+        self.origin_ns = 0
+        self._overrun_fault = False
+
+    @property
+    def overrun_fault(self) -> bool:
+        """True while FaultFlag.OVERRUN is asserted."""
+        return self._overrun_fault
+
+    def run(self, body: CycleBody, should_stop: Callable[[], bool],
+            max_cycles: int | None = None) -> ExecutorCounters:
+        """Run ``body`` every period until ``should_stop()`` or ``max_cycles`` cycles ran.
+
+        The grid's origin is "now": slot 0 runs at once, slot k at origin + k * period (the
+        same numbering as a lockstep run's cycle k). Returns the counters.
+        """
+        clock = self.clock
+        period_ns = self.period_ns
+        tolerance_ns = self.late_tolerance_ns
+        tick = self.tick
+        counters = self.counters
+        stats = self.stats
+        self.origin_ns = origin_ns = clock.now_ns()
+        slot = 0
+        next_interval_slot = self.interval_slots - 1
+        while not should_stop():
+            if max_cycles is not None and counters.cycles >= max_cycles:
+                break
+            deadline_ns = origin_ns + slot * period_ns
+            clock.sleep_until_ns(deadline_ns)
+            start_ns = clock.now_ns()
+            lateness_ns = start_ns - deadline_ns
+            late = lateness_ns > tolerance_ns
+            if late:
+                counters.late_starts += 1
+                self._count_overrun()
+            tick.slot = slot
+            tick.cycles = counters.cycles
+            tick.deadline_ns = deadline_ns
+            tick.start_ns = start_ns
+            tick.lateness_ns = lateness_ns
+            tick.time_s = (deadline_ns - origin_ns) * 1e-9
+            tick.external_faults = FaultFlag.OVERRUN if self._overrun_fault else 0
+            body(tick)
+            end_ns = clock.now_ns()
+            compute_ns = end_ns - start_ns
+            if compute_ns > period_ns:
+                counters.long_computes += 1
+                if not late:
+                    self._count_overrun()
+            elif not late:
+                self._count_on_time()
+            counters.cycles += 1
+            stats.commit(lateness_ns, compute_ns)
+            if slot >= next_interval_slot:
+                next_interval_slot = slot + self.interval_slots
+                if self.on_interval is not None:
+                    self.on_interval(stats, counters)
+                stats.clear()
+                end_ns = clock.now_ns()
+            # Re-align: run the next slot late if it is still within tolerance, otherwise skip
+            # to the first slot whose deadline lies ahead.
+            next_slot = slot + 1
+            if end_ns - (origin_ns + next_slot * period_ns) > tolerance_ns:
+                first_ahead = (end_ns - origin_ns) // period_ns + 1
+                counters.missed_slots += first_ahead - next_slot
+                next_slot = first_ahead
+            slot = next_slot
+        return counters
+
+    def _count_overrun(self) -> None:
+        counters = self.counters
+        counters.overruns += 1
+        counters.consecutive_overruns += 1
+        counters.consecutive_on_time = 0
+        if not self._overrun_fault and counters.consecutive_overruns >= self.safe_after_overruns:
+            self._overrun_fault = True
+            counters.overrun_fault_raised += 1
+
+    def _count_on_time(self) -> None:
+        counters = self.counters
+        counters.consecutive_overruns = 0
+        counters.consecutive_on_time += 1
+        if self._overrun_fault and counters.consecutive_on_time >= self.safe_after_overruns:
+            self._overrun_fault = False

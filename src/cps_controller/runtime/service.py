@@ -1,0 +1,452 @@
+"""The controller service: drain, step, send on the cyclic executor, with bus recovery.
+
+One cycle (the executor's body)::
+
+    drain   bus.recv(0) until None (at most ``max_frames_per_cycle``), keep the frames
+    decode  input_port.feed(frame, t) for each, then input_port.snapshot(slot, t) -> Inputs
+    step    controller.step(state, inputs) -> state', Outputs, events
+    encode  output_port.currents_frame(...) (and status_frame(...) every status period)
+    send    bus.send(frame)
+
+Faults inside the cycle never raise (STYLE.md habit 6):
+
+- a bus error (any exception from recv/send: python-can's ``CanError``, but also the remote
+  backend's own errors and plain ``OSError``) is counted, raises FaultFlag.BUS_ERROR (the core
+  goes SAFE), the bus is shut down and re-opened after ``bus.reopen_delay_ms``, and retried at
+  that delay for as long as it fails; the core keeps stepping meanwhile.
+- an exception from the port or the core (a bug) is counted and logged, and the cycle sends
+  zero currents (all valves closed: the seat valves hold the load).
+
+On stop (SIGTERM/SIGINT via :meth:`ControllerService.request_stop`) the loop ends after the
+current cycle, and :meth:`ControllerService.shutdown` sends all-zero currents and a final status.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import socket
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Generic, Protocol, TypeVar
+
+import can
+import structlog
+
+from cps_controller.core.types import ControlState, Event, FaultFlag, Inputs, Outputs
+from cps_controller.runtime.executor import CyclicExecutor, ExecutorCounters, Tick
+from cps_controller.runtime.stats import CycleStats
+
+log = structlog.get_logger("cps_controller.runtime")
+
+StateT = TypeVar("StateT")
+StateT_co = TypeVar("StateT_co", covariant=True)
+
+
+class BusLike(Protocol):
+    """The part of ``can.BusABC`` the service uses."""
+
+    def recv(self, timeout: float | None = None) -> can.Message | None: ...
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None: ...
+
+    def shutdown(self) -> None: ...
+
+
+class InputPortLike(Protocol):
+    """``canio.InputPort``: frames in, one ``Inputs`` per cycle."""
+
+    def feed(self, msg: can.Message, time_s: float) -> None: ...
+
+    def snapshot(self, cycle: int, time_s: float) -> Inputs: ...
+
+
+class OutputPortLike(Protocol):
+    """``canio.OutputPort``: ``Outputs`` to E2E-protected frames."""
+
+    def currents_frame(self, outputs: Outputs, timestamp_s: float) -> can.Message: ...
+
+    def status_frame(self, outputs: Outputs, overruns: int, timestamp_s: float) -> can.Message: ...
+
+
+class StepResultLike(Protocol[StateT_co]):
+    @property
+    def state(self) -> StateT_co: ...
+
+    @property
+    def outputs(self) -> Outputs: ...
+
+    @property
+    def events(self) -> Sequence[Event]: ...
+
+
+class ControllerLike(Protocol[StateT]):
+    """``core.Controller``: the pure control law."""
+
+    def initial_state(self) -> StateT: ...
+
+    def step(self, state: StateT, inputs: Inputs) -> StepResultLike[StateT]: ...
+
+
+BusOpener = Callable[[], BusLike]
+"""Opens the configured bus; raises (``BusError`` or anything) if it cannot."""
+
+SAFE_OUTPUTS = Outputs(state=ControlState.SAFE)
+"""All four currents 0 mA: every seat valve closed, the load held."""
+
+
+@dataclass(slots=True)
+class ServiceCounters:
+    """Faults the service turned into counters (logged each stats interval)."""
+
+    bus_errors: int = 0
+    bus_reopens: int = 0
+    bus_reopen_failures: int = 0
+    frames_received: int = 0
+    frames_sent: int = 0
+    status_frames_sent: int = 0
+    drain_limit_hits: int = 0
+    cycle_errors: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceTiming:
+    """Timing parameters of the service, SI-integer ns.
+
+    Attributes:
+        status_period_ns: CPS_Status period (10 ms), on the cycle grid (``schedule.status_due``).
+        reopen_delay_ns: wait after a bus error before re-opening the bus.
+        max_frames_per_cycle: drain cap, so a flooded bus cannot hold the loop forever.
+        watchdog_interval_ns: sd_notify WATCHDOG=1 period (0 = off).
+    """
+
+    status_period_ns: int = 10_000_000
+    reopen_delay_ns: int = 100_000_000
+    max_frames_per_cycle: int = 64
+    watchdog_interval_ns: int = 0
+
+
+class SdNotifier:
+    """systemd notification over the NOTIFY_SOCKET datagram socket (no library needed).
+
+    A missing or unreachable socket makes every call a no-op; sending never raises.
+    """
+
+    def __init__(self, address: str | None) -> None:
+        self._socket: socket.socket | None = None
+        self._address: str | bytes | None = None
+        if not address:
+            return
+        # A leading '@' names an abstract socket: the kernel wants a NUL byte there.
+        self._address = b"\0" + address[1:].encode() if address.startswith("@") else address
+        try:
+            self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+        except OSError:
+            self._socket = None
+
+    @property
+    def enabled(self) -> bool:
+        return self._socket is not None
+
+    def notify(self, text: str) -> bool:
+        """Send one state line (``READY=1``, ``WATCHDOG=1``, ``STOPPING=1``...)."""
+        if self._socket is None or self._address is None:
+            return False
+        try:
+            self._socket.sendto(text.encode(), self._address)
+        except OSError:
+            return False
+        return True
+
+    def close(self) -> None:
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+
+
+def _as_fields(counters: object) -> dict[str, Any]:
+    """Counters of any shape (``as_dict()``, dataclass, mapping) as flat log fields."""
+    as_dict = getattr(counters, "as_dict", None)
+    if callable(as_dict):
+        flat = as_dict()
+        if isinstance(flat, Mapping):
+            return dict(flat)
+    if dataclasses.is_dataclass(counters) and not isinstance(counters, type):
+        return dataclasses.asdict(counters)
+    if isinstance(counters, Mapping):
+        return dict(counters)
+    return {"value": str(counters)}
+
+
+class ControllerService(Generic[StateT]):
+    """The live controller: one port pair, one core, one bus, on a cyclic executor.
+
+    Nothing here raises once :meth:`run` has started; set-up errors (bus open at start-up)
+    are the caller's, before the first cycle.
+
+    Args:
+        executor: the cyclic executor (its clock is the only time source used).
+        controller: the pure core.
+        input_port, output_port: the CAN codec ports.
+        open_bus: opens the bus; called again to re-open after a bus error.
+        bus: the bus opened (and so validated) before the first cycle.
+        timing: status period, reopen delay, drain cap, watchdog.
+        notifier: sd_notify channel (READY, WATCHDOG, STOPPING), optional.
+        input_counters: a callable returning the input port's counters, for the stats line.
+    """
+
+    def __init__(
+        self,
+        executor: CyclicExecutor,
+        controller: ControllerLike[StateT],
+        input_port: InputPortLike,
+        output_port: OutputPortLike,
+        open_bus: BusOpener,
+        bus: BusLike,
+        timing: ServiceTiming,
+        notifier: SdNotifier | None = None,
+        input_counters: Callable[[], object] | None = None,
+    ) -> None:
+        self.executor = executor
+        self.clock = executor.clock
+        self.controller = controller
+        self.input_port = input_port
+        self.output_port = output_port
+        self.open_bus = open_bus
+        self.bus: BusLike | None = bus
+        self.timing = timing
+        self.notifier = notifier
+        self.input_counters = input_counters
+        self.counters = ServiceCounters()
+        self.state: StateT = controller.initial_state()
+        self.outputs: Outputs = SAFE_OUTPUTS
+        self.stop_reason: str | None = None
+        self._frames: list[can.Message | None] = [None] * timing.max_frames_per_cycle
+        self._reopen_at_ns = 0
+        self._status_bucket = -1
+        self._next_watchdog_ns = 0
+        self._last_bus_error = ""
+        self._last_cycle_error = ""
+        executor.on_interval = self._on_interval
+
+    # --- life cycle -----------------------------------------------------------------------
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ask the loop to end after the current cycle (safe to call from a signal handler)."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
+
+    def run(self, max_cycles: int | None = None) -> ExecutorCounters:
+        """Run cycles until :meth:`request_stop` (or ``max_cycles``); never raises on faults."""
+        self._next_watchdog_ns = self.clock.now_ns()
+        if self.notifier is not None:
+            self.notifier.notify("READY=1")
+        log.info("loop_started", period_us=self.executor.period_ns / 1e3,
+                 status_period_ms=self.timing.status_period_ns / 1e6)
+        counters = self.executor.run(self._cycle, lambda: self.stop_reason is not None,
+                                     max_cycles)
+        log.info("loop_stopped", reason=self.stop_reason or "max_cycles",
+                 cycles=counters.cycles, overruns=counters.overruns,
+                 missed_slots=counters.missed_slots, **_as_fields(self.counters))
+        return counters
+
+    def shutdown(self) -> bool:
+        """Send all-zero currents and a final status, then close the bus.
+
+        Returns True if both frames went out. A bus that is down is re-opened once for this.
+        """
+        if self.notifier is not None:
+            self.notifier.notify("STOPPING=1")
+        if self.bus is None:
+            self._try_reopen(force=True)
+        final = dataclasses.replace(SAFE_OUTPUTS, fault_flags=self.outputs.fault_flags)
+        time_s = self._time_s(self.clock.now_ns())
+        sent = False
+        if self.bus is not None:
+            try:
+                self.bus.send(self.output_port.currents_frame(final, time_s))
+                self.bus.send(
+                    self.output_port.status_frame(final, self.executor.counters.overruns, time_s)
+                )
+                sent = True
+            except Exception as err:  # teardown must reach bus.shutdown
+                log.error("final_frames_not_sent", error=repr(err))
+        log.info("zero_currents_sent" if sent else "zero_currents_not_sent",
+                 state=final.state.name)
+        self._close_bus()
+        if self.notifier is not None:
+            self.notifier.close()
+        return sent
+
+    # --- the cycle ------------------------------------------------------------------------
+
+    def _time_s(self, now_ns: int) -> float:
+        return (now_ns - self.executor.origin_ns) * 1e-9
+
+    def _cycle(self, tick: Tick) -> None:
+        """One cycle; the executor's body. Real-time path: no raise, no growth."""
+        clock = self.clock
+        phase_ns = self.executor.stats.phase_ns
+        t0 = tick.start_ns
+        if self.bus is None and t0 >= self._reopen_at_ns:
+            self._try_reopen()
+            t0 = clock.now_ns()
+        try:
+            # drain
+            frames = self._frames
+            count = self._drain(frames)
+            t1 = clock.now_ns()
+            phase_ns[0] = t1 - t0
+            # decode
+            time_s = self._time_s(t1)
+            port = self.input_port
+            for index in range(count):
+                frame = frames[index]
+                frames[index] = None
+                if frame is not None:
+                    port.feed(frame, time_s)
+            inputs = port.snapshot(tick.slot, time_s)
+            faults = tick.external_faults
+            if self.bus is None:
+                faults |= FaultFlag.BUS_ERROR
+            if faults:
+                inputs = dataclasses.replace(
+                    inputs, external_faults=inputs.external_faults | faults)
+            t2 = clock.now_ns()
+            phase_ns[1] = t2 - t1
+            # step
+            result = self.controller.step(self.state, inputs)
+            self.state = result.state
+            outputs = self.outputs = result.outputs
+            t3 = clock.now_ns()
+            phase_ns[2] = t3 - t2
+            if result.events:
+                self._log_events(result.events)
+                t3 = clock.now_ns()
+            # encode
+            currents = self.output_port.currents_frame(outputs, time_s)
+            status = None
+            # The rule of schedule.status_due (first cycle of each status-period slot of the
+            # grid), written for skipped slots: a stall sends one status, not a burst.
+            status_bucket = (tick.slot * self.executor.period_ns) // self.timing.status_period_ns
+            if status_bucket != self._status_bucket:
+                self._status_bucket = status_bucket
+                status = self.output_port.status_frame(
+                    outputs, self.executor.counters.overruns, time_s)
+            t4 = clock.now_ns()
+            phase_ns[3] = t4 - t3
+            # send
+            if self._send(currents) and status is not None and self._send(status):
+                self.counters.status_frames_sent += 1
+            phase_ns[4] = clock.now_ns() - t4
+        except Exception as err:  # a bug in port or core must not stop the loop
+            self._cycle_error(err, tick)
+        if self.timing.watchdog_interval_ns and tick.deadline_ns >= self._next_watchdog_ns:
+            self._next_watchdog_ns = tick.deadline_ns + self.timing.watchdog_interval_ns
+            # Ping only while the loop is healthy: a stuck bus or a failing core lets systemd
+            # restart the service.
+            if self.notifier is not None and self.bus is not None:
+                self.notifier.notify("WATCHDOG=1")
+
+    def _drain(self, frames: list[can.Message | None]) -> int:
+        bus = self.bus
+        if bus is None:
+            return 0
+        limit = len(frames)
+        count = 0
+        try:
+            while count < limit:
+                msg = bus.recv(0.0)
+                if msg is None:
+                    break
+                frames[count] = msg
+                count += 1
+            else:
+                self.counters.drain_limit_hits += 1
+        except Exception as err:  # python-can, remote and OS errors alike
+            self._bus_fault("recv", err)
+        self.counters.frames_received += count
+        return count
+
+    def _send(self, msg: can.Message) -> bool:
+        bus = self.bus
+        if bus is None:
+            return False
+        try:
+            bus.send(msg)
+        except Exception as err:  # python-can, remote and OS errors alike
+            self._bus_fault("send", err)
+            return False
+        self.counters.frames_sent += 1
+        return True
+
+    def _bus_fault(self, operation: str, err: BaseException) -> None:
+        self.counters.bus_errors += 1
+        self._last_bus_error = f"{operation}: {err!r}"
+        log.error("bus_error", operation=operation, error=repr(err),
+                  bus_errors=self.counters.bus_errors,
+                  reopen_in_ms=self.timing.reopen_delay_ns / 1e6)
+        self._close_bus()
+        self._reopen_at_ns = self.clock.now_ns() + self.timing.reopen_delay_ns
+
+    def _close_bus(self) -> None:
+        bus, self.bus = self.bus, None
+        if bus is None:
+            return
+        try:
+            bus.shutdown()
+        except Exception as err:  # a broken bus may fail to close; go on
+            log.warning("bus_shutdown_failed", error=repr(err))
+
+    def _try_reopen(self, force: bool = False) -> None:
+        try:
+            self.bus = self.open_bus()
+        except Exception as err:  # BusError and whatever the backend raises
+            self.counters.bus_reopen_failures += 1
+            self._reopen_at_ns = self.clock.now_ns() + self.timing.reopen_delay_ns
+            log.warning("bus_reopen_failed", error=repr(err),
+                        failures=self.counters.bus_reopen_failures, final=force)
+            return
+        self.counters.bus_reopens += 1
+        log.info("bus_reopened", reopens=self.counters.bus_reopens)
+
+    def _cycle_error(self, err: Exception, tick: Tick) -> None:
+        self.counters.cycle_errors += 1
+        text = repr(err)
+        # Log the first of a kind at once with its traceback; repeats go into the stats line.
+        if text != self._last_cycle_error:
+            self._last_cycle_error = text
+            log.error("cycle_error", slot=tick.slot, error=text, exc_info=err)
+        self.outputs = dataclasses.replace(SAFE_OUTPUTS, fault_flags=self.outputs.fault_flags)
+        # If the encoder itself is broken there is nothing to send.
+        with contextlib.suppress(Exception):
+            self._send(self.output_port.currents_frame(self.outputs, tick.time_s))
+
+    def _log_events(self, events: Sequence[Event]) -> None:
+        for event in events:
+            log.info(event.kind, cycle=event.cycle, **event.fields)
+
+    def _on_interval(self, stats: CycleStats, counters: ExecutorCounters) -> None:
+        """The canonical stats line: once per interval, never per cycle."""
+        summary = stats.summary_us()
+        fields: dict[str, Any] = {
+            "cycles": counters.cycles,
+            "overruns": counters.overruns,
+            "late_starts": counters.late_starts,
+            "long_computes": counters.long_computes,
+            "missed_slots": counters.missed_slots,
+            "overrun_fault": self.executor.overrun_fault,
+            "state": self.outputs.state.name,
+            "fault_flags": int(self.outputs.fault_flags),
+            "bus_up": self.bus is not None,
+            **_as_fields(self.counters),
+        }
+        for channel in ("lateness", "compute"):
+            for key, value in summary.get(channel, {}).items():
+                fields[f"{channel}_us_{key}"] = value
+        if self.input_counters is not None:
+            for key, value in _as_fields(self.input_counters()).items():
+                fields[f"input_{key}"] = value
+        if self._last_bus_error:
+            fields["last_bus_error"] = self._last_bus_error
+        log.info("cycle_stats", **fields)

@@ -1,0 +1,101 @@
+"""Timing statistics of the cyclic loop: a fixed-size ring of per-cycle samples and summaries.
+
+Every cycle records its lateness (wake-up minus deadline) and its compute time, whole and per
+phase (drain, decode, step, encode, send), all integer ns. The ring is allocated once; recording
+writes into it and never grows anything (STYLE.md habit 3). Summaries (min, median, p99, max,
+optionally more quantiles) are computed once per stats interval, off the per-cycle path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+PHASES: tuple[str, ...] = ("drain", "decode", "step", "encode", "send")
+"""Phases of one controller cycle, in order; indices into :attr:`CycleStats.phase_ns`."""
+
+CHANNELS: tuple[str, ...] = ("lateness", "compute", *PHASES)
+
+DEFAULT_QUANTILES: tuple[tuple[str, float], ...] = (("median", 0.5), ("p99", 0.99))
+
+MAX_CAPACITY = 1 << 22  # ~1.7 h of 1.5 ms cycles, 224 MiB at most: a hard cap on memory
+
+
+class CycleStats:
+    """Ring buffer of cycle timings, ns.
+
+    The cycle body writes each phase's duration into :attr:`phase_ns` (a preallocated list,
+    index per :data:`PHASES`); the executor then calls :meth:`commit` with lateness and compute
+    time. When more than ``capacity`` cycles are committed, the oldest are overwritten.
+
+    Args:
+        capacity: samples kept, 1..MAX_CAPACITY (size it to one stats interval of cycles).
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if not 1 <= capacity <= MAX_CAPACITY:
+            raise ValueError(f"capacity = {capacity} must be in 1..{MAX_CAPACITY}")
+        self.capacity = capacity
+        self._samples: npt.NDArray[np.int64] = np.zeros((len(CHANNELS), capacity), dtype=np.int64)
+        self.phase_ns: list[int] = [0] * len(PHASES)
+        self._next = 0
+        self._count = 0
+
+    def commit(self, lateness_ns: int, compute_ns: int) -> None:
+        """Store one cycle: lateness, compute and the current :attr:`phase_ns`. Real-time safe."""
+        column = self._next
+        samples = self._samples
+        samples[0, column] = lateness_ns
+        samples[1, column] = compute_ns
+        phase_ns = self.phase_ns
+        for index in range(len(phase_ns)):
+            samples[2 + index, column] = phase_ns[index]
+            phase_ns[index] = 0
+        self._next = column + 1 if column + 1 < self.capacity else 0
+        if self._count < self.capacity:
+            self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def clear(self) -> None:
+        """Forget the samples (the buffer stays allocated)."""
+        self._next = 0
+        self._count = 0
+
+    def channel(self, name: str) -> npt.NDArray[np.int64]:
+        """A copy of the stored samples of one channel (see :data:`CHANNELS`), oldest first."""
+        row: npt.NDArray[np.int64] = self._samples[CHANNELS.index(name)]
+        if self._count < self.capacity:
+            return row[: self._count].copy()
+        ordered: npt.NDArray[np.int64] = np.concatenate((row[self._next :], row[: self._next]))
+        return ordered
+
+    def summary_us(
+        self, quantiles: Sequence[tuple[str, float]] = DEFAULT_QUANTILES
+    ) -> dict[str, dict[str, float]]:
+        """Per channel: min, the quantiles, max, in microseconds (empty dict if no samples)."""
+        if self._count == 0:
+            return {}
+        return {name: summarise_ns(self.channel(name), quantiles) for name in CHANNELS}
+
+
+def summarise_ns(
+    values_ns: npt.NDArray[np.int64] | Sequence[int],
+    quantiles: Sequence[tuple[str, float]] = DEFAULT_QUANTILES,
+) -> dict[str, float]:
+    """min, named quantiles and max of ns samples, converted to us (rounded to 0.1 us).
+
+    Quantiles use the "higher" method: a reported p99 is a sample that really occurred, and
+    it is never optimistic on small windows.
+    """
+    data = np.asarray(values_ns, dtype=np.int64)
+    if data.size == 0:
+        return {}
+    result: dict[str, float] = {"min": round(float(data.min()) / 1e3, 1)}
+    for label, q in quantiles:
+        result[label] = round(float(np.quantile(data, q, method="higher")) / 1e3, 1)
+    result["max"] = round(float(data.max()) / 1e3, 1)
+    return result

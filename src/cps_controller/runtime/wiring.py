@@ -1,0 +1,122 @@
+"""Build the live controller service from a validated configuration.
+
+Everything that can be wrong is checked here, before the first cycle: the DBC and the role
+mapping (``Contract.from_config``), the valve map (``characteristic_from_config``), the core's
+parameters (``Controller``) and the bus (``open_bus``). Any problem raises a ``CpsError``
+naming the file or field; nothing of this runs inside the loop.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from cps_controller.config import CpsConfig
+from cps_controller.runtime.clock import Clock, MonotonicClock
+from cps_controller.runtime.executor import CyclicExecutor
+from cps_controller.runtime.service import (
+    BusLike,
+    ControllerService,
+    SdNotifier,
+    ServiceTiming,
+)
+from cps_controller.runtime.stats import MAX_CAPACITY, CycleStats
+
+
+@dataclass(frozen=True, slots=True)
+class LoopSettings:
+    """The executor's parameters derived from ``cfg.cycle`` and ``cfg.runtime``, integer ns."""
+
+    period_ns: int
+    spin_margin_ns: int
+    late_tolerance_ns: int
+    safe_after_overruns: int
+    stats_interval_ns: int
+    stats_capacity: int
+
+    @classmethod
+    def from_config(cls, cfg: CpsConfig) -> LoopSettings:
+        period_ns = cfg.cycle.period_ns
+        stats_interval_ns = round(cfg.runtime.stats_interval_s * 1e9)
+        capacity = min(MAX_CAPACITY, max(1, math.ceil(stats_interval_ns / period_ns) + 1))
+        return cls(
+            period_ns=period_ns,
+            spin_margin_ns=round(cfg.runtime.spin_margin_us * 1e3),
+            late_tolerance_ns=round(cfg.runtime.late_tolerance_us * 1e3),
+            safe_after_overruns=cfg.runtime.safe_after_overruns,
+            stats_interval_ns=stats_interval_ns,
+            stats_capacity=capacity,
+        )
+
+
+def make_executor(cfg: CpsConfig, clock: Clock | None = None) -> CyclicExecutor:
+    """A cyclic executor per config; the monotonic clock unless one is injected."""
+    settings = LoopSettings.from_config(cfg)
+    return CyclicExecutor(
+        clock if clock is not None else MonotonicClock(settings.spin_margin_ns),
+        settings.period_ns,
+        settings.late_tolerance_ns,
+        settings.safe_after_overruns,
+        CycleStats(settings.stats_capacity),
+        settings.stats_interval_ns,
+    )
+
+
+def watchdog_interval_ns(environ: dict[str, str] | None = None) -> int:
+    """Half of systemd's WATCHDOG_USEC (ns), 0 when no watchdog is asked for."""
+    env = os.environ if environ is None else environ
+    text = env.get("WATCHDOG_USEC", "")
+    pid = env.get("WATCHDOG_PID", "")
+    if not text.isdigit() or (pid.isdigit() and int(pid) != os.getpid()):
+        return 0
+    return int(text) * 1000 // 2
+
+
+def service_timing(cfg: CpsConfig, environ: dict[str, str] | None = None) -> ServiceTiming:
+    return ServiceTiming(
+        status_period_ns=round(cfg.can.status_period_ms * 1e6),
+        reopen_delay_ns=round(cfg.bus.reopen_delay_ms * 1e6),
+        watchdog_interval_ns=watchdog_interval_ns(environ),
+    )
+
+
+def build_service(
+    cfg: CpsConfig,
+    clock: Clock | None = None,
+    bus: BusLike | None = None,
+    environ: dict[str, str] | None = None,
+) -> ControllerService[Any]:
+    """Validate everything and wire the live service; opens ``cfg.bus`` unless ``bus`` is given.
+
+    Raises ContractError, ValveMapError, ConfigError or BusError before any cycle runs.
+    """
+    from cps_controller.canio.buses import open_bus
+    from cps_controller.canio.contract import Contract
+    from cps_controller.canio.port import InputPort, OutputPort
+    from cps_controller.core.controller import Controller
+    from cps_controller.valvemap_io import characteristic_from_config
+
+    contract = Contract.from_config(cfg)
+    characteristic = characteristic_from_config(cfg)
+    controller = Controller(cfg, characteristic)
+    input_port = InputPort(contract, cfg)
+    output_port = OutputPort(contract)
+
+    def reopen() -> BusLike:
+        return open_bus(cfg.bus)
+
+    first_bus = bus if bus is not None else reopen()
+    env = os.environ if environ is None else environ
+    return ControllerService(
+        make_executor(cfg, clock),
+        controller,
+        input_port,
+        output_port,
+        reopen,
+        first_bus,
+        service_timing(cfg, environ),
+        notifier=SdNotifier(env.get("NOTIFY_SOCKET")),
+        input_counters=lambda: input_port.counters,
+    )

@@ -1,0 +1,140 @@
+"""Benchmark of the control core's step alone (no CAN): median and p99 per step, JSON on stdout.
+
+Inputs are realistic and changing: a sinusoidal joystick (extend / retract with pauses), a load
+force that swings from tensile to compressive, chamber pressures derived from it with the
+unloaded chamber at tank, a little sensor noise, and occasional faults (a stale chamber frame,
+an E2E error) so the fault paths run too. The inputs are built before timing starts.
+
+Usage: python tools/bench_core.py [--steps 100000] [--characteristic ideal|map] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import random
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from cps_controller.config import config_from_dict
+from cps_controller.core.controller import Controller
+from cps_controller.core.types import Inputs
+from cps_controller.valvemap_io import characteristic_from_config
+
+REPO = Path(__file__).resolve().parent.parent
+TABLE_A1A: dict[str, Any] = {
+    "name": "bench-table-a1a",
+    "cylinder": {"piston_area_cm2": 31.0, "rod_area_cm2": 15.0, "stroke_mm": 800.0,
+                 "dead_volume_a_l": 0.1, "dead_volume_b_l": 0.1},
+    "valves": {"nominal_flow_l_min": 20.0, "nominal_pressure_drop_bar": 5.0,
+               "opening_current_ma": 500.0, "max_current_ma": 1600.0, "response_time_ms": 100.0},
+    "supply": {"supply_pressure_bar": 200.0, "tank_pressure_bar": 20.0},
+    "joystick": {"max_velocity_mm_s": 200.0},
+}  # fmt: skip
+
+
+def make_inputs(steps: int, seed: int) -> list[Inputs]:
+    rng = random.Random(seed)
+    a_p, a_r, p_t = 31e-4, 15e-4, 20e5
+    items = []
+    for k in range(steps):
+        t = k * 1.5e-3
+        deflection = 100.0 * math.sin(2.0 * math.pi * t / 4.0)
+        if abs(deflection) < 10.0:
+            deflection = 0.0
+        force = 15e3 + 25e3 * math.sin(2.0 * math.pi * t / 7.3)
+        if force > p_t * (a_p - a_r):
+            p_b = p_t
+            p_a = (force + p_b * a_r) / a_p
+        else:
+            p_a = p_t
+            p_b = (p_a * a_p - force) / a_r
+        items.append(
+            Inputs(
+                cycle=k,
+                time_s=t,
+                deflection_percent=deflection,
+                enable=True,
+                joystick_age_s=(k % 7) * 1.5e-3,
+                pressure_a_pa=p_a + rng.gauss(0.0, 0.3e5),
+                pressure_b_pa=p_b + rng.gauss(0.0, 0.3e5),
+                status_a=0,
+                status_b=0,
+                chamber_age_s=0.02 if k % 5000 == 4999 else 0.0,
+                chamber_e2e_error=k % 20011 == 0,
+                pressure_s_pa=200e5,
+                pressure_t_pa=20e5,
+                status_s=0,
+                status_t=0,
+                supply_age_s=0.004,
+            )
+        )
+    return items
+
+
+def run_once(ctrl: Controller, inputs: list[Inputs]) -> list[int]:
+    state = ctrl.initial_state()
+    step = ctrl.step
+    clock = time.perf_counter_ns
+    durations = []
+    for item in inputs:
+        start = clock()
+        result = step(state, item)
+        durations.append(clock() - start)
+        state = result.state
+    return durations
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--characteristic", choices=("ideal", "map"), default="ideal")
+    parser.add_argument("--repeat", type=int, default=3, help="runs; the best median is kept")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args(argv)
+    data = dict(TABLE_A1A)
+    if args.characteristic == "map":
+        data["valves"] = {**TABLE_A1A["valves"], "characteristic": "map",
+                          "map_file": "valve_maps/seat_valve_fine_notch.csv"}  # fmt: skip
+    cfg = config_from_dict(data, "bench", REPO / "config")
+    ctrl = Controller(cfg, characteristic_from_config(cfg))
+    inputs = make_inputs(args.steps, args.seed)
+    runs = []
+    states: dict[str, int] = {}
+    for _ in range(max(1, args.repeat)):
+        durations = sorted(run_once(ctrl, inputs))
+        n = len(durations)
+        runs.append({
+            "median_us": durations[n // 2] / 1000.0,
+            "p99_us": durations[min(n - 1, int(0.99 * n))] / 1000.0,
+            "max_us": durations[-1] / 1000.0,
+            "mean_us": statistics.fmean(durations) / 1000.0,
+        })  # fmt: skip
+    state = ctrl.initial_state()
+    for item in inputs:
+        result = ctrl.step(state, item)
+        state = result.state
+        states[result.outputs.state.name] = states.get(result.outputs.state.name, 0) + 1
+    best = min(runs, key=lambda r: r["median_us"])
+    print(json.dumps({
+        "benchmark": "core_step",
+        "steps": args.steps,
+        "characteristic": args.characteristic,
+        "python": sys.version.split()[0],
+        "machine": platform.machine(),
+        **best,
+        "runs": runs,
+        "target_median_us": 15.0,
+        "target_p99_us": 40.0,
+        "states_visited": states,
+    }, indent=2))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

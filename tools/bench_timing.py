@@ -1,0 +1,260 @@
+#!/usr/bin/env python3
+"""Timing benchmark of the live loop, side by side with an empty loop and cyclictest.
+
+Runs, at the same time and for the same number of 1.5 ms periods (default 60 s):
+
+1. the controller (``cps-controller run``) on a ``cps-controller hub`` bus, fed by the plant
+   (``cps-controller plant``) in another process, with its configured real-time measures;
+2. an empty loop: the same executor, clock, spin margin and real-time set-up, doing nothing;
+3. ``cyclictest`` (Debian rt-tests) at the same period and SCHED_FIFO priority, if installed.
+
+Lateness is wake-up minus deadline. Missed deadlines are wake-ups later than one period
+(comparable with cyclictest's latency > interval). Prints one JSON document (and writes it
+with ``--out``). Usage::
+
+    .venv/bin/python tools/bench_timing.py [--duration 60] [--scenario bucket_stick]
+
+Not a test: the numbers depend on the host (BENCHMARKS.md records them with this command).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+REPO = Path(__file__).resolve().parents[1]
+QUANTILES = (("median", 0.5), ("p99", 0.99), ("p99.9", 0.999))
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+def cli() -> list[str]:
+    return [sys.executable, "-m", "cps_controller", "--log-format", "json"]
+
+
+def lateness_summary(lateness_ns: npt.NDArray[np.int64], period_ns: int,
+                     tolerance_ns: int) -> dict[str, Any]:
+    from cps_controller.runtime.stats import summarise_ns
+
+    summary: dict[str, Any] = summarise_ns(lateness_ns, QUANTILES)
+    summary["samples"] = int(lateness_ns.size)
+    summary["missed_deadlines"] = int(np.count_nonzero(lateness_ns > period_ns))
+    summary["late_beyond_tolerance"] = int(np.count_nonzero(lateness_ns > tolerance_ns))
+    return summary
+
+
+def run_empty_loop(config: Path, cycles: int, dump: Path) -> int:
+    """The baseline: same executor, clock and real-time set-up, an empty body."""
+    from cps_controller.config import load_config
+    from cps_controller.runtime.rtsetup import RealtimeSession
+    from cps_controller.runtime.stats import CHANNELS
+    from cps_controller.runtime.wiring import LoopSettings, make_executor
+
+    cfg = load_config(config, [f"runtime.stats_interval_s={cycles * 0.0015 * 2 + 10}"])
+    settings = LoopSettings.from_config(cfg)
+    executor = make_executor(cfg)
+    session = RealtimeSession(cfg.runtime)
+    outcomes = [o.as_fields() for o in session.apply()]
+    session.pause_gc()
+    try:
+        executor.run(lambda tick: None, lambda: False, max_cycles=cycles)
+    finally:
+        session.release()
+    np.save(dump, np.stack([executor.stats.channel(name) for name in CHANNELS]))
+    print(json.dumps({"rt_setup": outcomes, "period_ns": settings.period_ns}))
+    return 0
+
+
+def parse_cyclictest(text: str) -> dict[str, Any]:
+    """Latency histogram (us buckets) of ``cyclictest -h`` into the same summary figures."""
+    counts: dict[int, int] = {}
+    for line in text.splitlines():
+        match = re.fullmatch(r"(\d{6})\s+(\d+)(\s.*)?", line.strip())
+        if match:
+            counts[int(match.group(1))] = counts.get(int(match.group(1)), 0) + int(match.group(2))
+    overflow_match = re.search(r"# Histogram Overflows:\s+(\d+)", text)
+    max_match = re.search(r"# Max Latencies:\s+(\d+)", text)
+    overflows = int(overflow_match.group(1)) if overflow_match else 0
+    max_us = int(max_match.group(1)) if max_match else (max(counts) if counts else 0)
+    buckets = sorted(counts)
+    values = np.array([*buckets, max_us], dtype=np.int64)
+    weights = np.array([counts[b] for b in buckets] + [overflows], dtype=np.int64)
+    total = int(weights.sum())
+    result: dict[str, Any] = {"samples": total, "max": float(max_us)}
+    if total == 0:
+        return result
+    cumulative = np.cumsum(weights)
+    result["min"] = float(values[np.argmax(weights > 0)])
+    for label, q in QUANTILES:
+        result[label] = float(values[int(np.searchsorted(cumulative, q * total))])
+    return result
+
+
+def cyclictest_missed(text: str, period_us: int) -> int:
+    """Samples above one period, from the histogram lines (and the overflow count)."""
+    missed = 0
+    for line in text.splitlines():
+        match = re.fullmatch(r"(\d{6})\s+(\d+)(\s.*)?", line.strip())
+        if match and int(match.group(1)) > period_us:
+            missed += int(match.group(2))
+    overflow_match = re.search(r"# Histogram Overflows:\s+(\d+)", text)
+    return missed + (int(overflow_match.group(1)) if overflow_match else 0)
+
+
+def stop(process: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def phase_summary(samples: npt.NDArray[np.int64]) -> dict[str, Any]:
+    from cps_controller.runtime.stats import CHANNELS, summarise_ns
+
+    return {name: summarise_ns(samples[index], QUANTILES)
+            for index, name in enumerate(CHANNELS) if name != "lateness"}
+
+
+def benchmark(args: argparse.Namespace) -> dict[str, Any]:
+    from cps_controller.commands.plant import resolve_scenario
+    from cps_controller.config import load_config
+    from cps_controller.plant.scenario import load_scenario
+
+    scenario = load_scenario(resolve_scenario(args.scenario))
+    config = scenario.config_path
+    cfg = load_config(config)
+    period_ns = cfg.cycle.period_ns
+    tolerance_ns = round(cfg.runtime.late_tolerance_us * 1e3)
+    cycles = int(args.duration * 1e9 // period_ns)
+    work = Path(tempfile.mkdtemp(prefix="cps-bench-"))
+    port = free_port()
+    url = f"ws://127.0.0.1:{port}/"
+    logs = {name: open(work / f"{name}.log", "w") for name in  # noqa: SIM115
+            ("hub", "plant", "controller", "empty", "cyclictest")}
+    processes: list[subprocess.Popen[Any]] = []
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    try:
+        hub = subprocess.Popen([*cli(), "hub", "--host", "127.0.0.1", "--port", str(port)],
+                               stderr=logs["hub"], stdout=logs["hub"], env=env)
+        processes.append(hub)
+        time.sleep(1.5)
+        run_s = args.duration + 15
+        plant = subprocess.Popen(
+            [*cli(), "plant", "--scenario", args.scenario, "--interface", "remote",
+             "--channel", url, "--scenario-set", f"duration_s={run_s}",
+             "--scenario-set", f"trajectory.stop_s={run_s - 1}",
+             "--sample-every", "100", "--report", str(work / "plant.json")],
+            stderr=logs["plant"], stdout=logs["plant"], env=env)
+        processes.append(plant)
+        time.sleep(1.0)
+        controller = subprocess.Popen(
+            [*cli(), "run", "--config", str(config), "--interface", "remote", "--channel", url,
+             "--max-cycles", str(cycles), "--set", f"runtime.stats_interval_s={run_s * 2}",
+             "--timing-dump", str(work / "controller.npy")],
+            stderr=logs["controller"], stdout=logs["controller"], env=env)
+        processes.append(controller)
+        empty = subprocess.Popen(
+            [sys.executable, __file__, "--empty-loop", "--config", str(config),
+             "--cycles", str(cycles), "--dump", str(work / "empty.npy")],
+            stdout=logs["empty"], stderr=logs["empty"], env=env)
+        processes.append(empty)
+        cyclictest_path = shutil.which("cyclictest")
+        cyclictest = None
+        if cyclictest_path and not args.no_cyclictest:
+            cyclictest = subprocess.Popen(
+                [cyclictest_path, "-m", "-q", f"--priority={cfg.runtime.sched_fifo_priority}",
+                 "--policy=fifo", f"--interval={period_ns // 1000}", f"--loops={cycles}",
+                 "--histogram=30000"],
+                stdout=subprocess.PIPE, stderr=logs["cyclictest"], text=True)
+            processes.append(cyclictest)
+        controller.wait(args.duration * 3 + 60)
+        empty.wait(args.duration * 3 + 60)
+        cyclic_text = cyclictest.communicate(timeout=args.duration * 3 + 60)[0] if cyclictest \
+            else ""
+    finally:
+        for process in reversed(processes):
+            stop(process)
+        for handle in logs.values():
+            handle.close()
+    ctrl = np.load(work / "controller.npy")
+    base = np.load(work / "empty.npy")
+    result: dict[str, Any] = {
+        "command": " ".join(["tools/bench_timing.py", *sys.argv[1:]]),
+        "host": {"cpus": os.cpu_count(), "kernel": os.uname().release,
+                 "load_average": os.getloadavg()},
+        "period_us": period_ns / 1e3,
+        "duration_s": args.duration,
+        "scenario": args.scenario,
+        "work_dir": str(work),
+        "controller": {"lateness_us": lateness_summary(ctrl[0], period_ns, tolerance_ns),
+                       "compute_us": phase_summary(ctrl)},
+        "empty_loop": {"lateness_us": lateness_summary(base[0], period_ns, tolerance_ns)},
+    }
+    if cyclic_text:
+        result["cyclictest"] = {"lateness_us": parse_cyclictest(cyclic_text)}
+        result["cyclictest"]["lateness_us"]["missed_deadlines"] = cyclictest_missed(
+            cyclic_text, period_ns // 1000)
+    c, e = result["controller"]["lateness_us"], result["empty_loop"]["lateness_us"]
+    ratios: dict[str, Any] = {}
+    for key in ("median", "p99", "p99.9", "max"):
+        ratios[f"controller_vs_empty_{key}"] = round(c[key] / e[key], 3) if e[key] else None
+    compute = result["controller"]["compute_us"]["compute"]
+    ratios["compute_median_share_of_period"] = round(compute["median"] / (period_ns / 1e3), 4)
+    ratios["compute_p99_share_of_period"] = round(compute["p99"] / (period_ns / 1e3), 4)
+    if "cyclictest" in result:
+        ratios["missed_controller_minus_cyclictest"] = (
+            c["missed_deadlines"] - result["cyclictest"]["lateness_us"]["missed_deadlines"])
+    result["ratios"] = ratios
+    plant_report = work / "plant.json"
+    if plant_report.exists():
+        report = json.loads(plant_report.read_text())
+        result["plant"] = {"states_seen": sorted({s for _, s in report["states"]}),
+                           "executor": report.get("executor")}
+    return result
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds (>= 60 to report)")
+    parser.add_argument("--scenario", default="bucket_stick", help="plant scenario")
+    parser.add_argument("--no-cyclictest", action="store_true")
+    parser.add_argument("--out", type=Path, help="also write the JSON here")
+    parser.add_argument("--empty-loop", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--config", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--cycles", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--dump", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.empty_loop:
+        return run_empty_loop(args.config, args.cycles, args.dump)
+    result = benchmark(args)
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Install an offline bundle on a machine without internet (run inside the unpacked bundle):
+#   tar xzf cps-controller-VERSION.tar.gz && cd cps-controller-VERSION && sudo ./install_bundle.sh
+# PREFIX (default /opt/cps-controller) gets a venv from the wheelhouse only (--no-index), the
+# config and dbc folders; PREFIX/config/machine.toml is created from CONFIG (default
+# config/paper_simulation.toml) if absent - beside the shipped files, so its relative dbc_file
+# and map_file paths stay valid; the systemd unit is installed unless NO_SYSTEMD=1.
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+prefix="${PREFIX:-/opt/cps-controller}"
+python="${PYTHON:-python3}"
+config="${CONFIG:-config/paper_simulation.toml}"
+(cd "$here/wheelhouse" && sha256sum --quiet -c ../SHA256SUMS)
+mkdir -p "$prefix"
+"$python" -m venv "$prefix/venv"
+"$prefix/venv/bin/pip" install --quiet --no-index --find-links "$here/wheelhouse" cps-controller
+# Copy the shipped files without overwriting a machine.toml edited on site.
+mkdir -p "$prefix/config"
+cp -r "$here/dbc" "$here/docs" "$prefix/"
+(cd "$here/config" && find . -type f ! -name machine.toml -exec cp --parents {} "$prefix/config/" \;)
+machine="$prefix/config/machine.toml"
+if [ ! -e "$machine" ]; then
+    cp "$here/$config" "$machine"
+fi
+"$prefix/venv/bin/cps-controller" config check "$machine" > /dev/null
+if [ "${NO_SYSTEMD:-0}" != "1" ]; then
+    id -u cps >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin cps
+    mkdir -p /var/lib/cps-controller && chown cps:cps /var/lib/cps-controller
+    install -m 0644 "$here/systemd/cps-controller.service" /etc/systemd/system/
+    systemctl daemon-reload
+    echo "installed; start with: systemctl enable --now cps-controller"
+fi
+"$prefix/venv/bin/cps-controller" doctor --config "$machine"
