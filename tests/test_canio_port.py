@@ -142,3 +142,18 @@ def test_output_port_never_raises_on_nan_outputs(contract: Contract) -> None:
     msg = out.currents_frame(Outputs(current_pa_ma=nan, current_at_ma=nan), 0.0)
     assert contract.database.decode_message(0x110, bytes(msg.data))["CurrentPA"] == 0
     out.status_frame(Outputs(load_force_n=nan, metering=nan), overruns=-3, timestamp_s=0.0)
+
+
+def test_frame_deepcopy_is_complete_and_independent() -> None:
+    """A Frame deep-copies to an equal frame whose data can change without touching the original."""
+    import copy
+
+    from cps_controller.canio.frame import Frame
+
+    original = Frame(timestamp=1.5, arbitration_id=0x110, is_extended_id=False, dlc=8,
+                     data=bytes(range(8)), channel="cps", check=False)
+    clone = copy.deepcopy(original)
+    assert isinstance(clone, Frame)
+    assert clone.equals(original, timestamp_delta=0.0)
+    clone.data[0] ^= 0xFF
+    assert original.data[0] == 0

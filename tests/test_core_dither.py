@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from test_core_support import good_inputs, make_config, make_controller
 
 from cps_controller.config import DitherConfig, DitherWaveform
 from cps_controller.core.dither import Dither, waveform_table
+from test_core_support import good_inputs, make_config, make_controller
 
 I_MAX = 1600.0
 

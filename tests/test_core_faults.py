@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
-from test_core_support import A_P, A_R, P_S, P_T, good_inputs, make_config, make_controller, run
 
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, SensorStatus
+from test_core_support import A_P, A_R, P_S, P_T, good_inputs, make_config, make_controller, run
 
 S = ControlState
 I_MAX = 1600.0
 CLOSED = (0.0, 0.0, 0.0, 0.0)
 
 
-def cfg(**sections: dict[str, object]):  # type: ignore[no-untyped-def]
+def cfg(**sections: dict[str, Any]):  # type: ignore[no-untyped-def]
     sections.setdefault("dither", {})["enabled"] = False
     return make_config(**sections)
 
@@ -31,7 +32,7 @@ def cfg(**sections: dict[str, object]):  # type: ignore[no-untyped-def]
     ids=["stale", "never", "nan", "range", "not-enabled"],
 )
 def test_unusable_joystick_closes_all_valves_in_o(
-    override: dict[str, object], flag: FaultFlag
+    override: dict[str, Any], flag: FaultFlag
 ) -> None:
     """A stale, invalid or not enabled joystick gives state O with all four valves at 0 mA."""
     ctrl = make_controller(cfg())
@@ -66,9 +67,7 @@ IDS = ["status-a", "status-b", "nan", "negative", "implausible", "range", "stale
 
 
 @pytest.mark.parametrize(("override", "flag"), CHAMBER_FAULTS, ids=IDS)
-def test_chamber_fault_enters_coupled_fallback(
-    override: dict[str, object], flag: FaultFlag
-) -> None:
+def test_chamber_fault_enters_coupled_fallback(override: dict[str, Any], flag: FaultFlag) -> None:
     """A faulty chamber reading extends on PA and BT with xi_PA = alpha xi_BT (Eq. 4)."""
     ctrl = make_controller(cfg(faults={"fallback_alpha": 1.5}, transitions={"opening_ramp_ms": 0}))
     out = run(ctrl, [good_inputs(0, 100.0, 10e3, **override)])[-1].outputs
@@ -198,7 +197,7 @@ def test_measured_supply_is_used_when_plausible() -> None:
     ids=["status", "stale", "nan", "tank-above-supply"],
 )
 def test_faulty_measured_supply_falls_back_to_configured_values(
-    override: dict[str, object],
+    override: dict[str, Any],
 ) -> None:
     """A faulty measured supply raises SUPPLY_FAULT and the configured p_S / p_T are used."""
     ctrl = make_controller(cfg(supply={"source": "measured"}, transitions={"enabled": False}))

@@ -6,11 +6,11 @@ import math
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_core_support import MAP_PATH, make_config, make_controller, run
 
 from cps_controller.config import CpsConfig
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import ControlState, FaultFlag, Inputs
+from test_core_support import MAP_PATH, make_config, make_controller, run
 
 any_float = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),

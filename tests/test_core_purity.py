@@ -9,9 +9,9 @@ import pathlib
 from typing import Any
 
 import pytest
-from test_core_support import good_inputs, make_controller
 
 import cps_controller.core as core_package
+from test_core_support import good_inputs, make_controller
 
 FORBIDDEN = {"can", "cantools", "structlog", "time", "threading", "logging", "socket"}
 FILE_CALLS = {"open", "read_text", "write_text", "read_bytes", "write_bytes", "fdopen"}

@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
+
+from cps_controller.core.quadrant import DIRECTED_TRANSITIONS, STATE_TABLE, Role
+from cps_controller.core.types import ControlState, FaultFlag
 from test_core_support import (
     A_P,
     A_R,
@@ -17,9 +20,6 @@ from test_core_support import (
     run,
     unmanaged,
 )
-
-from cps_controller.core.quadrant import DIRECTED_TRANSITIONS, STATE_TABLE, Role
-from cps_controller.core.types import ControlState, FaultFlag
 
 S = ControlState
 Q_N = 20e-3 / 60.0
@@ -93,7 +93,9 @@ def test_the_transition_set_has_eighteen_directed_pairs() -> None:
 
 
 @pytest.mark.parametrize(("source", "target"), DIRECTED_TRANSITIONS, ids=lambda s: s.name)
-def test_directed_transition_happens_in_one_cycle(source: ControlState, target: ControlState) -> None:
+def test_directed_transition_happens_in_one_cycle(
+    source: ControlState, target: ControlState
+) -> None:
     """Every directed transition of the set is taken the cycle its condition holds."""
     ctrl = make_controller(unmanaged())
     sequence = [good_inputs(0)]

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
+
+from cps_controller.core.controller import Controller
+from cps_controller.core.state import StepResult
+from cps_controller.core.types import ControlState, FaultFlag
 from test_core_support import (
     F_0,
     F_RAPID,
@@ -12,8 +18,6 @@ from test_core_support import (
     run,
     unmanaged,
 )
-
-from cps_controller.core.types import ControlState, FaultFlag
 
 S = ControlState
 I_MAX = 1600.0
@@ -46,7 +50,7 @@ def test_force_noise_around_f0_does_not_toggle_with_management() -> None:
     managed_states = {r.outputs.state for r in run(make_controller(managed()), seq)}
     unmanaged_states = [r.outputs.state for r in run(make_controller(unmanaged()), seq)]
     assert len(managed_states) == 1
-    changes = sum(a is not b for a, b in zip(unmanaged_states, unmanaged_states[1:], strict=False))
+    changes = sum(a is not b for a, b in itertools.pairwise(unmanaged_states))
     assert changes > 100
 
 
@@ -87,18 +91,20 @@ def test_rapid_to_force_mode_before_the_rapid_limit_with_hysteresis() -> None:
     assert states[-1] is S.I_R
 
 
-def crossover_run(cfg_sections: dict[str, dict[str, object]]) -> list[tuple[float, ...]]:
+def crossover_run(
+    cfg_sections: dict[str, dict[str, object]],
+) -> tuple[list[tuple[float, float, float, float]], list[StepResult], Controller]:
     ctrl = make_controller(managed(**cfg_sections))
     dwell = ctrl.transitions.dwell_cycles
     seq = [good_inputs(k, 50.0, 10e3) for k in range(dwell + 1)]
     seq += [good_inputs(k, 50.0, 40e3) for k in range(dwell + 1, dwell + 20)]
     results = run(ctrl, seq)
-    return [r.outputs.currents_ma() for r in results], results, ctrl  # type: ignore[return-value]
+    return [r.outputs.currents_ma() for r in results], results, ctrl
 
 
 def test_crossover_window_holds_old_valve_for_the_configured_cycles() -> None:
     """At I_R -> I_F, BT opens at once and PB stays open for exactly the window, reported."""
-    currents, results, ctrl = crossover_run({})  # type: ignore[misc]
+    currents, results, ctrl = crossover_run({})
     window = ctrl.crossover_cycles
     assert window == 6  # 9 ms at 1.5 ms
     switch = next(i for i, r in enumerate(results) if r.outputs.state is S.I_F)
@@ -124,7 +130,7 @@ def test_metering_ramps_in_from_closed() -> None:
     ramp = ctrl.transitions.ramp_cycles
     results = run(ctrl, [good_inputs(k, 100.0, 10e3) for k in range(ramp + 2)])
     xis = [r.outputs.metering for r in results]
-    for before, after in zip(xis, xis[1:], strict=False):
+    for before, after in itertools.pairwise(xis):
         assert after - before <= 1.0 / ramp + 1e-12
     assert xis[0] == pytest.approx(1.0 / ramp)
     unlimited = run(make_controller(unmanaged()), [good_inputs(0, 100.0, 10e3)])[0]

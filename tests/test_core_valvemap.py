@@ -8,12 +8,12 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_core_support import MAP_PATH, make_config
 
 from cps_controller.errors import ValveMapError
 from cps_controller.hydraulics import orifice_root, orifice_root_regularised
 from cps_controller.valvemap import IdealValve, MeasuredValveMap, ValveCharacteristicModel
 from cps_controller.valvemap_io import characteristic_from_config, load_valve_map
+from test_core_support import MAP_PATH, make_config
 
 P_N = 5e5
 Q_N = 20e-3 / 60.0
@@ -163,7 +163,7 @@ def test_bad_maps_fail_naming_file_and_place(tmp_path: Path, body: str, needle: 
 
 def test_missing_map_file_is_a_valve_map_error(tmp_path: Path) -> None:
     """A missing file raises ValveMapError naming it."""
-    with pytest.raises(ValveMapError, match="nope.csv"):
+    with pytest.raises(ValveMapError, match=r"nope\.csv"):
         load_valve_map(tmp_path / "nope.csv")
 
 

@@ -30,7 +30,7 @@ def opening_area_fraction(s: float, notch_fraction: float, notch_stroke: float) 
     if s <= 0.0:
         return 0.0
     if s <= notch_stroke:
-        return notch_fraction * (s / notch_stroke) ** 1.5
+        return notch_fraction * math.pow(s / notch_stroke, 1.5)
     return notch_fraction + (1.0 - notch_fraction) * (s - notch_stroke) / (1.0 - notch_stroke)
 
 
@@ -40,16 +40,17 @@ def model_flow_l_min(
     args: argparse.Namespace,
 ) -> float:
     """Flow of the synthetic model in l/min at ``current_ma`` and ``dp_bar`` >= 0."""
-    span = args.max_current_ma - args.opening_current_ma
-    s = min(1.0, max(0.0, (current_ma - args.opening_current_ma) / span))
+    span = float(args.max_current_ma - args.opening_current_ma)
+    s = min(1.0, max(0.0, (current_ma - float(args.opening_current_ma)) / span))
     area = opening_area_fraction(s, args.notch_fraction, args.notch_stroke)
-    flow_force = 1.0 - args.flow_force * (1.0 - s) * dp_bar / max(PRESSURE_DROPS_BAR)
-    return args.nominal_flow_l_min * area * flow_force * math.sqrt(dp_bar / args.nominal_dp_bar)
+    flow_force = 1.0 - float(args.flow_force) * (1.0 - s) * dp_bar / max(PRESSURE_DROPS_BAR)
+    nominal = float(args.nominal_flow_l_min)
+    return nominal * area * flow_force * math.sqrt(dp_bar / float(args.nominal_dp_bar))
 
 
 def current_grid(args: argparse.Namespace) -> list[float]:
     """0 mA, then the opening current, then finer steps in the notch, coarser above."""
-    span = args.max_current_ma - args.opening_current_ma
+    span = float(args.max_current_ma - args.opening_current_ma)
     notch_end = args.opening_current_ma + args.notch_stroke * span
     grid = [0.0, args.opening_current_ma]
     fine = 12

@@ -33,6 +33,7 @@ CLOSED_IN_STATE: dict[ControlState, tuple[bool, bool, bool, bool]] = {
 }
 VALVES = ("PA", "AT", "PB", "BT")
 MAX_EXAMPLES = 20
+_CROSSOVER = int(FaultFlag.CROSSOVER)
 
 
 class InvariantChecker:
@@ -56,7 +57,7 @@ class InvariantChecker:
         for name, current in zip(VALVES, currents, strict=True):
             if not (math.isfinite(current) and 0.0 <= current <= self._i_max_ma):
                 self._violate(cycle, "current_range", f"{name} = {current} mA")
-        crossover = bool(outputs.fault_flags & FaultFlag.CROSSOVER)
+        crossover = bool(outputs.fault_flags & _CROSSOVER)
         pa, at, pb, bt = (c > 0.0 for c in currents)
         if not crossover and ((pa and at) or (pb and bt)):
             self._violate(cycle, "chamber_short_circuit",

@@ -107,7 +107,8 @@ def load_run(
     """The scenario and its parameter set with every override applied and validated."""
     scenario_overrides, config_overrides = split_overrides(list(overrides or []))
     if config_path is not None:
-        scenario_overrides = [*scenario_overrides, f"config={json.dumps(str(config_path.resolve()))}"]
+        config_ref = json.dumps(str(config_path.resolve()))
+        scenario_overrides = [*scenario_overrides, f"config={config_ref}"]
     scenario = load_scenario(find_scenario(scenario_ref), scenario_overrides)
     cfg = scenario.load_parameters(config_overrides)
     return scenario, cfg
@@ -138,7 +139,7 @@ def run_lockstep(
     period_ns = cfg.cycle.period_ns
     status_ns = round(cfg.can.status_period_ms * 1e6)
     n_cycles = max(1, round(scenario.duration_s / period_s))
-    series: dict[str, list[float]] = {key: [] for key in SERIES_KEYS}
+    rows: list[tuple[Any, ...]] = []
     frames: list[can.Message] = []
     events: list[Event] = []
     state = controller.initial_state()
@@ -147,8 +148,6 @@ def run_lockstep(
     operator = machine.operator
     energy = machine.energy
     velocity_at = machine.velocity_desired_at
-    a_p = cfg.cylinder.piston_area_m2
-    a_r = cfg.cylinder.rod_area_m2
     states_seq: list[str] = [ControlState.O.name]
     transitions: list[dict[str, Any]] = []
     fault_union = 0
@@ -157,12 +156,12 @@ def run_lockstep(
     try:
         for k in range(n_cycles):
             t = k * period_ns * 1e-9
-            for msg in node.sense(t) + operator.frames(t, plant.position_m):
-                machine_bus.send(msg)
+            for sent in node.sense(t) + operator.frames(t, plant.position_m):
+                machine_bus.send(sent)
                 if rec is not None:
-                    rec(msg)
-            while (msg := ctrl_bus.recv(0)) is not None:
-                in_port.feed(msg, t)
+                    rec(sent)
+            while (received := ctrl_bus.recv(0)) is not None:
+                in_port.feed(received, t)
             inputs = in_port.snapshot(k, t)
             state, outputs, step_events = controller.step(state, inputs)
             currents = out_port.currents_frame(outputs, t)
@@ -174,9 +173,11 @@ def run_lockstep(
                 ctrl_bus.send(status)
                 if rec is not None:
                     rec(status)
-            while (msg := machine_bus.recv(0)) is not None:
-                node.on_frame(msg, t)
+            while (received := machine_bus.recv(0)) is not None:
+                node.on_frame(received, t)
             node.advance(t)
+            flows = plant.mean_flows_m3_s
+            effective = plant.valves.effective_ma
             checker.check(k, inputs, outputs)
             if step_events:
                 events.extend(step_events)
@@ -187,37 +188,50 @@ def run_lockstep(
                 states_seq.append(outputs.state.name)
                 last_state = outputs.state
             fault_union |= outputs.fault_flags
-            s = plant.sample()
-            energy.add(period_s, outputs.state.name, s.pressure_s_pa, s.flow_pa_m3_s,
-                       s.flow_pb_m3_s, s.velocity_m_s, s.load_force_n)
-            totals = energy.totals
-            v_scenario = velocity_at(t) if velocity_at is not None else math.nan
-            row = (
-                t, s.position_m * 1e3, s.velocity_m_s * 1e3, outputs.velocity_desired_m_s * 1e3,
-                v_scenario * 1e3,
-                s.pressure_a_pa * PA_TO_BAR, s.pressure_b_pa * PA_TO_BAR,
-                s.pressure_s_pa * PA_TO_BAR, s.pressure_t_pa * PA_TO_BAR,
-                s.flow_pa_m3_s * M3_S_TO_L_MIN, s.flow_at_m3_s * M3_S_TO_L_MIN,
-                s.flow_pb_m3_s * M3_S_TO_L_MIN, s.flow_bt_m3_s * M3_S_TO_L_MIN,
-                s.opening_pa, s.opening_at, s.opening_pb, s.opening_bt,
-                outputs.current_pa_ma, outputs.current_at_ma, outputs.current_pb_ma,
-                outputs.current_bt_ma,
-                s.load_force_n * 1e-3,
-                (s.pressure_a_pa * a_p - s.pressure_b_pa * a_r) * 1e-3,
-                outputs.metering, float(int(outputs.state)), float(outputs.fault_flags),
-                totals.cps_j * 1e-3, totals.apv_j * 1e-3, totals.reg_j * 1e-3,
-            )
-            for key, value in zip(SERIES_KEYS, row, strict=True):
-                series[key].append(value)
+            energy.add(period_s, outputs.state.name, plant.pressure_s_pa, flows[0], flows[2],
+                       plant.velocity_m_s, plant.load_force_n)
+            rows.append((
+                t, plant.position_m, plant.velocity_m_s, outputs.velocity_desired_m_s,
+                plant.pressure_a_pa, plant.pressure_b_pa, plant.pressure_s_pa, plant.pressure_t_pa,
+                flows, effective, outputs.currents_ma(), plant.load_force_n, outputs.metering,
+                outputs.state, outputs.fault_flags, energy.cps_j, energy.apv_j, energy.reg_j,
+            ))
             if progress is not None and k % 256 == 0:
                 progress(t)
     finally:
         ctrl_bus.shutdown()
         machine_bus.shutdown()
     wall_time_s = clock() - wall_start
+    series = _series(rows, cfg, characteristic, velocity_at)
     summary = _summary(scenario, cfg, series, n_cycles * period_s, wall_time_s, states_seq,
                        transitions, fault_union, machine, in_port, checker)
     return SimulationResult(scenario, cfg, series, frames, summary, events)
+
+
+def _series(
+    rows: list[tuple[Any, ...]], cfg: CpsConfig, characteristic: Any,
+    velocity_at: Callable[[float], float] | None,
+) -> dict[str, list[float]]:
+    """Columns in engineering units from the raw per-cycle rows (work kept out of the loop)."""
+    a_p = cfg.cylinder.piston_area_m2
+    a_r = cfg.cylinder.rod_area_m2
+    opening = characteristic.opening
+    series: dict[str, list[float]] = {key: [] for key in SERIES_KEYS}
+    for (t, x, v, vd, pa, pb, ps, pt, flows, effective, currents, load, metering, state,
+         flags, e_cps, e_apv, e_reg) in rows:
+        v_scenario = velocity_at(t) if velocity_at is not None else math.nan
+        values = (
+            t, x * 1e3, v * 1e3, vd * 1e3, v_scenario * 1e3,
+            pa * PA_TO_BAR, pb * PA_TO_BAR, ps * PA_TO_BAR, pt * PA_TO_BAR,
+            *(q * M3_S_TO_L_MIN for q in flows),
+            *(opening(i) for i in effective),
+            *currents,
+            load * 1e-3, (pa * a_p - pb * a_r) * 1e-3, metering, float(int(state)),
+            float(flags), e_cps * 1e-3, e_apv * 1e-3, e_reg * 1e-3,
+        )
+        for key, value in zip(SERIES_KEYS, values, strict=True):
+            series[key].append(value)
+    return series
 
 
 def _rms(values: list[float]) -> float:

@@ -33,6 +33,7 @@ import can
 import cantools
 
 from cps_controller.canio import e2e
+from cps_controller.canio.frame import Frame
 from cps_controller.canio.codec import MessageCodec, SignalCodec, build_message
 from cps_controller.canio.compiled import compile_decoder, compile_encoder
 from cps_controller.config import DEFAULT_ROLES, CpsConfig
@@ -150,7 +151,7 @@ class FrameSender:
 
     def frame(self, values: Mapping[str, float], timestamp_s: float = 0.0) -> can.Message:
         """A classic CAN frame for ``values`` by role (DBC units), counter and CRC filled."""
-        return can.Message(
+        return Frame(
             timestamp=timestamp_s,
             arbitration_id=self._frame_id,
             is_extended_id=self._extended,

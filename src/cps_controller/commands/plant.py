@@ -104,8 +104,13 @@ class LivePlant:
         self.recv_errors = 0
         self.cycles = 0
         self.driver_timeout_at_s: float | None = None
+        self.driver_timeouts = 0
+        self._timeout_cycles_seen = 0
+        self._timed_out = False
         self.position_at_timeout_m: float | None = None
         self.last_currents_at_s: float | None = None
+        self.last_command_ma: tuple[float, float, float, float] | None = None
+        self.last_command_position_m: float | None = None
 
     def scenario_time(self, tick_time_s: float) -> float:
         return 0.0 if self.started_at_s is None else tick_time_s - self.started_at_s
@@ -131,6 +136,19 @@ class LivePlant:
             log.info("scenario_started", scenario=self.machine.scenario.name,
                      waited_s=round(tick.time_s, 3))
         now_s = self.scenario_time(tick.time_s)
+        # Frames drained now were sent while this process was not running (normally one
+        # period, after a stall of the plant process longer): the drivers get them at the time
+        # the machine's physics has reached, so a stall of the *simulator* does not look like a
+        # silent controller. A silent controller still leaves no frames, and the drivers time out.
+        feed_s = min(self.plant_time_s, now_s)
+        for msg in frames:
+            node.on_frame(msg, feed_s)
+            if msg.arbitration_id == self._currents_id:
+                self.last_currents_at_s = now_s
+                self.last_command_ma = node.currents_at(feed_s)
+                self.last_command_position_m = self.machine.plant.position_m
+            elif msg.arbitration_id == self._status_id:
+                self._on_status(msg, now_s)
         # Slots the executor skipped (a stall) still pass in the machine: integrate them.
         steps = 0
         while self.plant_time_s + 0.5 * self.period_s < now_s and steps < MAX_CATCH_UP_STEPS:
@@ -138,12 +156,6 @@ class LivePlant:
             self.plant_time_s += self.period_s
             steps += 1
         self.plant_time_s = now_s
-        for msg in frames:
-            node.on_frame(msg, now_s)
-            if msg.arbitration_id == self._currents_id:
-                self.last_currents_at_s = now_s
-            elif msg.arbitration_id == self._status_id:
-                self._on_status(msg, now_s)
         plant = self.machine.plant
         out = node.sense(now_s)
         out.extend(self.machine.operator.frames(now_s, plant.position_m))
@@ -156,9 +168,16 @@ class LivePlant:
                     log.error("plant_bus_error", operation="send", error=repr(err))
         node.advance(now_s)
         self.plant_time_s = now_s + self.period_s
-        if self.driver_timeout_at_s is None and node.counters.driver_timeout_cycles > 0:
+        # A time-out episode starts when the drivers' time-out cycle count grows again after
+        # a cycle without; the report keeps the last one (a VM stall can cause earlier ones).
+        timeout_cycles = node.counters.driver_timeout_cycles
+        timed_out = timeout_cycles > self._timeout_cycles_seen
+        self._timeout_cycles_seen = timeout_cycles
+        if timed_out and not self._timed_out:
+            self.driver_timeouts += 1
             self.driver_timeout_at_s = now_s
             self.position_at_timeout_m = plant.position_m
+        self._timed_out = timed_out
         if self.cycles % self.sample_every == 0:
             currents = node.driver_currents_ma
             self.samples.append([round(now_s, 6), plant.position_m, plant.velocity_m_s,
@@ -208,8 +227,12 @@ class LivePlant:
             "final_position_m": plant.position_m,
             "final_velocity_m_s": plant.velocity_m_s,
             "driver_timeout_at_s": self.driver_timeout_at_s,
+            "driver_timeouts": self.driver_timeouts,
             "position_at_timeout_m": self.position_at_timeout_m,
             "last_currents_at_s": self.last_currents_at_s,
+            "last_command_ma": None if self.last_command_ma is None else list(
+                self.last_command_ma),
+            "position_at_last_command_m": self.last_command_position_m,
             "driver_currents_ma": list(node.driver_currents_ma),
             "node_counters": asdict(node.counters),
             "status_rejected": self.status_rejected,

@@ -57,9 +57,9 @@ class EnergyAccumulator:
         self.threshold_force_n = tank_pressure_pa * (piston_area_m2 - rod_area_m2)
         self.time_s = start_s
         self.phases: list[PhaseEnergy] = []
-        self._cps_j = 0.0
-        self._apv_j = 0.0
-        self._reg_j = 0.0
+        self.cps_j = 0.0
+        self.apv_j = 0.0
+        self.reg_j = 0.0
 
     @classmethod
     def from_config(cls, cfg: CpsConfig, start_s: float = 0.0) -> EnergyAccumulator:
@@ -105,10 +105,10 @@ class EnergyAccumulator:
         current.cps_j += cps
         current.apv_j += apv
         current.reg_j += reg
-        self._cps_j += cps
-        self._apv_j += apv
-        self._reg_j += reg
+        self.cps_j += cps
+        self.apv_j += apv
+        self.reg_j += reg
 
     @property
     def totals(self) -> EnergyTotals:
-        return EnergyTotals(self._cps_j, self._apv_j, self._reg_j)
+        return EnergyTotals(self.cps_j, self.apv_j, self.reg_j)

@@ -245,9 +245,13 @@ class ControllerService(Generic[StateT]):
                  status_period_ms=self.timing.status_period_ns / 1e6)
         counters = self.executor.run(self._cycle, lambda: self.stop_reason is not None,
                                      max_cycles)
+        fields = _as_fields(self.counters)
+        if self.input_counters is not None:
+            for key, value in _as_fields(self.input_counters()).items():
+                fields[f"input_{key}"] = value
         log.info("loop_stopped", reason=self.stop_reason or "max_cycles",
                  cycles=counters.cycles, overruns=counters.overruns,
-                 missed_slots=counters.missed_slots, **_as_fields(self.counters))
+                 missed_slots=counters.missed_slots, **fields)
         return counters
 
     def shutdown(self) -> bool:

@@ -1,0 +1,244 @@
+"""The bench across processes: hub, plant and controller as separate processes on 127.0.0.1.
+
+Wall-clock timing is never asserted (the VM stalls for tens of ms): the checks are the state
+sequence, E2E counters, the status cadence counted with generous bounds, and what the plant's
+valve drivers did when the controller died or was stopped. The bench config raises the input
+timeouts to 200 ms so a VM stall does not look like a sensor fault; a lockstep run never has
+stale inputs, so this does not change the reference sequence.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("can_remote")
+
+pytestmark = pytest.mark.bench
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = "compressive"
+BENCH_SET = ["timeouts.chamber_pressures_ms=200", "timeouts.joystick_ms=200"]
+START_TIMEOUT_S = 20.0
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+class Proc:
+    """A child process with its log file; JSON log lines can be waited for."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path) -> None:
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
+        self.popen = subprocess.Popen(
+            [sys.executable, "-m", "cps_controller", "--log-format", "json", *args],
+            stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def events(self) -> list[dict[str, Any]]:
+        lines = []
+        for line in self.log_path.read_text().splitlines():
+            try:
+                lines.append(json.loads(line))
+            except ValueError:
+                continue
+        return lines
+
+    def wait_for(self, event: str, timeout_s: float = START_TIMEOUT_S) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for entry in self.events():
+                if entry.get("event") == event:
+                    return entry
+            if self.popen.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"{self.name}: no {event!r} (exit {self.popen.poll()}):\n"
+                             f"{self.log_path.read_text()[-3000:]}")
+
+    def stop(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(10)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+        self._log.close()
+
+
+class Bench:
+    """Starts the processes of one bench run; every one is stopped by PID at teardown."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.tmp_path = tmp_path
+        self.procs: list[Proc] = []
+        self.port = free_port()
+        self.url = f"ws://127.0.0.1:{self.port}/"
+
+    def start(self, name: str, args: list[str], ready: str) -> Proc:
+        proc = Proc(name, args, self.tmp_path)
+        self.procs.append(proc)
+        proc.wait_for(ready)
+        return proc
+
+    def hub(self) -> Proc:
+        return self.start("hub", ["hub", "--host", "127.0.0.1", "--port", str(self.port)],
+                          "hub_listening")
+
+    def plant(self, report: Path, *extra: str) -> Proc:
+        sets = [a for s in BENCH_SET for a in ("--set", s)]
+        return self.start("plant", ["plant", "--scenario", SCENARIO, "--interface", "remote",
+                                    "--channel", self.url, "--rt", "--report", str(report),
+                                    *sets, *extra], "plant_ready")
+
+    def controller(self) -> Proc:
+        sets = [a for s in BENCH_SET for a in ("--set", s)]
+        return self.start("controller", ["run", "--config", "config/paper_simulation.toml",
+                                         "--interface", "remote", "--channel", self.url,
+                                         "--set", "runtime.stats_interval_s=1", *sets],
+                          "loop_started")
+
+    def stop_all(self) -> None:
+        for proc in reversed(self.procs):
+            proc.stop()
+
+
+@pytest.fixture
+def bench(tmp_path: Path) -> Iterator[Bench]:
+    rig = Bench(tmp_path)
+    try:
+        yield rig
+    finally:
+        rig.stop_all()
+
+
+def wait_exit(proc: Proc, timeout_s: float) -> int:
+    try:
+        return proc.popen.wait(timeout_s)
+    except subprocess.TimeoutExpired as err:
+        raise AssertionError(f"{proc.name} did not exit:\n"
+                             f"{proc.log_path.read_text()[-3000:]}") from err
+
+
+def lockstep_states() -> list[str]:
+    from cps_controller.sim import load_run, run_lockstep
+
+    scenario, cfg = load_run(SCENARIO, BENCH_SET)
+    states: list[str] = run_lockstep(scenario, cfg, record_frames=False).summary[
+        "states_sequence"]
+    return states
+
+
+def dedup(states: list[str]) -> list[str]:
+    out: list[str] = []
+    for state in states:
+        if not out or out[-1] != state:
+            out.append(state)
+    return out
+
+
+def velocity_before(report: dict[str, Any], time_s: float) -> float:
+    columns = report["sample_columns"]
+    t_col, v_col = columns.index("t_s"), columns.index("velocity_m_s")
+    before = [row[v_col] for row in report["samples"] if row[t_col] <= time_s]
+    return float(before[-1])
+
+
+def test_a_live_run_across_processes_matches_the_lockstep_run(
+        bench: Bench, tmp_path: Path) -> None:
+    """Hub, plant and controller as processes: same state sequence as lockstep, no E2E error,
+    CPS_Status at its 10 ms period, and SIGTERM ends the controller with exit status 0."""
+    report_path = tmp_path / "plant.json"
+    bench.hub()
+    plant = bench.plant(report_path)
+    controller = bench.controller()
+    assert wait_exit(plant, 60) == 0
+    controller.popen.send_signal(signal.SIGTERM)
+    assert wait_exit(controller, 15) == 0
+    report = json.loads(report_path.read_text())
+
+    expected = lockstep_states()
+    live = dedup([state for _, state in report["states"]])
+    assert live == expected
+
+    # No E2E errors in either direction.
+    assert report["node_counters"]["currents_rejected"] == 0
+    assert report["status_rejected"] == 0
+    stopped = next(e for e in controller.events() if e["event"] == "loop_stopped")
+    for counter in ("bad_crc", "repeated_counter", "counter_jump", "wrong_dlc",
+                    "decode_error"):
+        assert stopped[f"input_{counter}"] == 0, counter
+    assert stopped["bus_errors"] == 0
+
+    # Status frames at their period, counted over the scenario's 7 s (VM stalls: wide bounds).
+    times = report["status_times_s"]
+    window = [t for t in times if 0.5 <= t <= report["duration_s"] - 0.5]
+    expected_count = (report["duration_s"] - 1.0) / 0.010
+    assert 0.5 * expected_count <= len(window) <= 1.1 * expected_count
+    gaps = sorted(b - a for a, b in zip(window, window[1:], strict=False))
+    assert 0.007 <= gaps[len(gaps) // 2] <= 0.013
+
+
+def test_sigkill_of_the_controller_mid_motion_closes_the_valves_and_the_load_holds(
+        bench: Bench, tmp_path: Path) -> None:
+    """After SIGKILL mid-motion the drivers time out, all valves close, the piston moves < 1 mm."""
+    report_path = tmp_path / "plant.json"
+    bench.hub()
+    plant = bench.plant(report_path, "--duration", "3.2")
+    controller = bench.controller()
+    plant.wait_for("scenario_started")
+    time.sleep(1.7)  # scenario time ~1.7 s: extending at 200 mm/s in I_R
+    controller.popen.send_signal(signal.SIGKILL)
+    controller.popen.wait(10)
+    assert wait_exit(plant, 30) == 0
+    report = json.loads(report_path.read_text())
+
+    killed_at_s = report["last_currents_at_s"]
+    assert killed_at_s is not None and 1.2 < killed_at_s < report["duration_s"] - 0.5
+    assert abs(velocity_before(report, killed_at_s)) > 0.05  # it was moving
+    timeout_at_s = report["driver_timeout_at_s"]
+    assert timeout_at_s is not None and timeout_at_s - killed_at_s >= 0.019
+    assert report["driver_currents_ma"] == [0.0, 0.0, 0.0, 0.0]
+    moved_m = abs(report["final_position_m"] - report["position_at_timeout_m"])
+    assert moved_m < 1e-3
+
+
+def test_sigterm_sends_zero_currents_before_the_controller_exits(
+        bench: Bench, tmp_path: Path) -> None:
+    """SIGTERM mid-motion: the last command the drivers get is 0 mA on all valves, with SAFE."""
+    report_path = tmp_path / "plant.json"
+    bench.hub()
+    plant = bench.plant(report_path, "--duration", "3.0")
+    controller = bench.controller()
+    plant.wait_for("scenario_started")
+    time.sleep(1.7)
+    controller.popen.send_signal(signal.SIGTERM)
+    assert wait_exit(controller, 15) == 0
+    assert wait_exit(plant, 30) == 0
+    report = json.loads(report_path.read_text())
+
+    stopped_at_s = report["last_currents_at_s"]
+    assert abs(velocity_before(report, stopped_at_s - 0.01)) > 0.05  # it was moving
+    assert report["last_command_ma"] == [0.0, 0.0, 0.0, 0.0]
+    assert report["states"][-1][1] == "SAFE"
+    moved_m = abs(report["final_position_m"] - report["position_at_last_command_m"])
+    assert moved_m < 1e-3
+    events = [e["event"] for e in controller.events()]
+    assert "zero_currents_sent" in events
