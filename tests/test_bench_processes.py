@@ -30,6 +30,11 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIO = "compressive"
 BENCH_SET = ["timeouts.chamber_pressures_ms=200", "timeouts.joystick_ms=200"]
 START_TIMEOUT_S = 20.0
+# compressive.toml: the 40 kN load is fully in from 2.5 s to 5.0 s, extending at 200 mm/s
+# until 3.2 s. The controller is stopped at ~2.8 s; the run ends at 4.5 s, load still held.
+LOAD_HELD_FROM_S = 2.5
+STOP_AT_S = 2.8
+END_S = 4.5
 
 
 def free_port() -> int:
@@ -176,7 +181,7 @@ def test_a_live_run_across_processes_matches_the_lockstep_run(
 
     expected = lockstep_states()
     live = dedup([state for _, state in report["states"]])
-    assert live == expected
+    assert live == expected, report["states"]
 
     # No E2E errors in either direction.
     assert report["node_counters"]["currents_rejected"] == 0
@@ -198,47 +203,53 @@ def test_a_live_run_across_processes_matches_the_lockstep_run(
 
 def test_sigkill_of_the_controller_mid_motion_closes_the_valves_and_the_load_holds(
         bench: Bench, tmp_path: Path) -> None:
-    """After SIGKILL mid-motion the drivers time out, all valves close, the piston moves < 1 mm."""
+    """After SIGKILL mid-motion the drivers time out, all valves close, and from then on the
+    piston moves < 1 mm under the held 40 kN load."""
     report_path = tmp_path / "plant.json"
     bench.hub()
-    plant = bench.plant(report_path, "--duration", "3.2")
+    plant = bench.plant(report_path, "--duration", str(END_S))
     controller = bench.controller()
     plant.wait_for("scenario_started")
-    time.sleep(1.7)  # scenario time ~1.7 s: extending at 200 mm/s in I_R
+    time.sleep(STOP_AT_S)  # extending at 200 mm/s in I_F under the full 40 kN load
     controller.popen.send_signal(signal.SIGKILL)
     controller.popen.wait(10)
     assert wait_exit(plant, 30) == 0
     report = json.loads(report_path.read_text())
 
     killed_at_s = report["last_currents_at_s"]
-    assert killed_at_s is not None and 1.2 < killed_at_s < report["duration_s"] - 0.5
+    assert killed_at_s is not None and LOAD_HELD_FROM_S < killed_at_s < END_S - 0.5, report[
+        "states"]
     assert abs(velocity_before(report, killed_at_s)) > 0.05  # it was moving
     timeout_at_s = report["driver_timeout_at_s"]
     assert timeout_at_s is not None and timeout_at_s - killed_at_s >= 0.019
     assert report["driver_currents_ma"] == [0.0, 0.0, 0.0, 0.0]
-    moved_m = abs(report["final_position_m"] - report["position_at_timeout_m"])
+    closed_at_s = report["valves_closed_at_s"]
+    assert closed_at_s is not None and closed_at_s >= timeout_at_s
+    moved_m = abs(report["final_position_m"] - report["position_at_closed_m"])
     assert moved_m < 1e-3
 
 
 def test_sigterm_sends_zero_currents_before_the_controller_exits(
         bench: Bench, tmp_path: Path) -> None:
-    """SIGTERM mid-motion: the last command the drivers get is 0 mA on all valves, with SAFE."""
+    """SIGTERM mid-motion: the last command the drivers get is 0 mA on all valves, with a SAFE
+    status, and once the valves have closed the piston moves < 1 mm."""
     report_path = tmp_path / "plant.json"
     bench.hub()
-    plant = bench.plant(report_path, "--duration", "3.0")
+    plant = bench.plant(report_path, "--duration", str(END_S))
     controller = bench.controller()
     plant.wait_for("scenario_started")
-    time.sleep(1.7)
+    time.sleep(STOP_AT_S)
     controller.popen.send_signal(signal.SIGTERM)
     assert wait_exit(controller, 15) == 0
     assert wait_exit(plant, 30) == 0
     report = json.loads(report_path.read_text())
 
     stopped_at_s = report["last_currents_at_s"]
+    assert LOAD_HELD_FROM_S < stopped_at_s < END_S - 0.5, report["states"]
     assert abs(velocity_before(report, stopped_at_s - 0.01)) > 0.05  # it was moving
     assert report["last_command_ma"] == [0.0, 0.0, 0.0, 0.0]
     assert report["states"][-1][1] == "SAFE"
-    moved_m = abs(report["final_position_m"] - report["position_at_last_command_m"])
+    moved_m = abs(report["final_position_m"] - report["position_at_closed_m"])
     assert moved_m < 1e-3
     events = [e["event"] for e in controller.events()]
     assert "zero_currents_sent" in events

@@ -154,3 +154,17 @@ def test_simulate_rejects_bad_override_and_unknown_scenario(
     assert "rod_area_cm2" in capsys.readouterr().err
     assert main(["simulate", "no_such_scenario"]) == 2
     assert "compressive" in capsys.readouterr().err
+
+
+def toggles(result: SimulationResult) -> int:
+    """Changes between two moving states (no O in between): the toggling of Fig. 6a."""
+    return sum(1 for tr in result.summary["transitions"] if "O" not in (tr["from"], tr["to"]))
+
+
+def test_inertia_toggles_without_management_and_not_with_it() -> None:
+    """Fig. 6: 500 kg, management off toggles I_R <-> IV; management on settles."""
+    unmanaged = run("inertia_unmanaged")
+    managed = run("inertia")
+    assert toggles(unmanaged) > 20
+    assert toggles(managed) <= 3
+    assert managed.summary["velocity_rms_error_mm_s"] < unmanaged.summary["velocity_rms_error_mm_s"]

@@ -177,7 +177,7 @@ def run_lockstep(
                 node.on_frame(received, t)
             node.advance(t)
             flows = plant.mean_flows_m3_s
-            effective = plant.valves.effective_ma
+            effective = tuple(plant.valves.effective_ma)
             checker.check(k, inputs, outputs)
             if step_events:
                 events.extend(step_events)

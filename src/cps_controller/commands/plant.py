@@ -41,6 +41,7 @@ from cps_controller.valvemap_io import characteristic_from_config
 log = structlog.get_logger("cps_controller.plant")
 
 REPO_SCENARIOS = Path(__file__).resolve().parents[3] / "config" / "scenarios"
+CLOSED_OPENING = 0.01  # a poppet below 1 % opening counts as closed in the report
 MAX_CATCH_UP_STEPS = 200  # integrate at most 0.3 s of missed slots at once (a long VM stall)
 
 
@@ -107,6 +108,9 @@ class LivePlant:
         self.driver_timeouts = 0
         self._timeout_cycles_seen = 0
         self._timed_out = False
+        self._closed = False
+        self.closed_at_s: float | None = None
+        self.position_at_closed_m: float | None = None
         self.position_at_timeout_m: float | None = None
         self.last_currents_at_s: float | None = None
         self.last_command_ma: tuple[float, float, float, float] | None = None
@@ -178,6 +182,13 @@ class LivePlant:
             self.driver_timeout_at_s = now_s
             self.position_at_timeout_m = plant.position_m
         self._timed_out = timed_out
+        # Valves closed: no driver current and every poppet below 1 % opening (they close
+        # with the valve's response time after the current goes).
+        closed = not any(node.driver_currents_ma) and max(plant.openings()) < CLOSED_OPENING
+        if closed and not self._closed:
+            self.closed_at_s = now_s
+            self.position_at_closed_m = plant.position_m
+        self._closed = closed
         if self.cycles % self.sample_every == 0:
             currents = node.driver_currents_ma
             self.samples.append([round(now_s, 6), plant.position_m, plant.velocity_m_s,
@@ -228,6 +239,8 @@ class LivePlant:
             "final_velocity_m_s": plant.velocity_m_s,
             "driver_timeout_at_s": self.driver_timeout_at_s,
             "driver_timeouts": self.driver_timeouts,
+            "valves_closed_at_s": self.closed_at_s,
+            "position_at_closed_m": self.position_at_closed_m,
             "position_at_timeout_m": self.position_at_timeout_m,
             "last_currents_at_s": self.last_currents_at_s,
             "last_command_ma": None if self.last_command_ma is None else list(

@@ -39,6 +39,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.set_defaults(func=run)
 
 
+def _sequence(states: list[str], shown: int = 16) -> str:
+    text = " -> ".join(states[:shown])
+    return text if len(states) <= shown else f"{text} -> ... ({len(states) - shown} more)"
+
+
 def summary_table(summary: dict[str, Any]) -> str:
     """The few lines an engineer reads first."""
     rows = [
@@ -46,7 +51,7 @@ def summary_table(summary: dict[str, Any]) -> str:
         ("simulated / wall time", f"{summary['simulated_time_s']:.2f} s / "
                                   f"{summary['wall_time_s']:.2f} s "
                                   f"({summary['speed_factor']:.1f}x real time)"),
-        ("states entered", " -> ".join(summary["states_sequence"])),
+        ("states entered", _sequence(summary["states_sequence"])),
         ("transitions", str(summary["transition_count"])),
         ("velocity error rms / max", f"{summary['velocity_rms_error_mm_s']:.1f} / "
                                      f"{summary['max_velocity_error_mm_s']:.1f} mm/s"),

@@ -51,6 +51,7 @@ __all__ = ["TransitionManager"]
 S = ControlState
 _EXTENDING = frozenset((S.I_R, S.I_F, S.IV))
 _DRIVING = frozenset((S.I_R, S.I_F, S.III))
+_BRAKING = frozenset((S.II, S.IV))
 
 
 class TransitionManager:
@@ -114,6 +115,13 @@ class TransitionManager:
         if (previous in _EXTENDING) is not extend:
             return S.O
         if not self.enabled:
+            # The paper's unmanaged switching: Table 1 on the measured F every cycle, plus the
+            # one exit a braking state needs to reach speed at all (observation 1 in
+            # docs/transitions.md): a saturated braking valve hands over to the driving state.
+            # Without hysteresis or dwell this is what toggles in Fig. 6a.
+            if previous in _BRAKING and (saturated or no_pressure_drop):
+                return table1_state(extend, bands.f0_n + 1.0 if extend else bands.f0_n - 1.0,
+                                    bands, self.rapid)
             return table1_state(extend, force_n, bands, self.rapid)
         if dwell_cycles + 1 < self.dwell_cycles:  # cycles already spent, entry included
             return previous
