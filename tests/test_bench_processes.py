@@ -9,6 +9,7 @@ stale inputs, so this does not change the reference sequence.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -197,7 +198,7 @@ def test_a_live_run_across_processes_matches_the_lockstep_run(
     window = [t for t in times if 0.5 <= t <= report["duration_s"] - 0.5]
     expected_count = (report["duration_s"] - 1.0) / 0.010
     assert 0.5 * expected_count <= len(window) <= 1.1 * expected_count
-    gaps = sorted(b - a for a, b in zip(window, window[1:], strict=False))
+    gaps = sorted(b - a for a, b in itertools.pairwise(window))
     assert 0.007 <= gaps[len(gaps) // 2] <= 0.013
 
 

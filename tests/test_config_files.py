@@ -1,4 +1,4 @@
-"""Parameter files: the shipped ones load; every kind of bad value fails with field, value, reason."""
+"""Parameter files: the shipped ones load; each bad value fails naming field, value, reason."""
 
 from __future__ import annotations
 
@@ -97,7 +97,7 @@ def test_unreadable_and_malformed_files(tmp_path: Path, capsys: pytest.CaptureFi
 def test_malformed_override_is_rejected() -> None:
     """A --set without '=' or with an empty key part is a ConfigError, not a crash."""
     for text in ["cycle.period_ms", "=3", "a..b=1"]:
-        with pytest.raises(ConfigError, match="expected key.path=value"):
+        with pytest.raises(ConfigError, match=r"expected key\.path=value"):
             load_config(PAPER, [text])
 
 

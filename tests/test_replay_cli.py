@@ -92,11 +92,10 @@ def test_mf4_output_without_asammdf_names_the_extra(tmp_path: Path, stand_in: No
 
 def _core_available() -> bool:
     try:
-        core = importlib.import_module("cps_controller.core")
-        importlib.import_module("cps_controller.valvemap_io")
+        importlib.import_module("cps_controller.core.controller")
     except ImportError:
         return False
-    return hasattr(core, "Controller")
+    return True
 
 
 GOLDEN_LOGS = sorted(GOLDEN.glob("*/traffic.blf")) + sorted(GOLDEN.glob("*.blf"))

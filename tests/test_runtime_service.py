@@ -300,3 +300,21 @@ def test_sd_notifier_sends_datagrams_to_the_notify_socket(tmp_path: object) -> N
         notifier.close()
     finally:
         server.close()
+
+
+def test_after_a_stall_one_status_goes_out_not_a_burst() -> None:
+    """A 50 ms stall skips slots: one CPS_Status per 10 ms slot of the grid that ran, no burst."""
+    clock = SimulatedClock()
+    bus = FakeBus()
+    executor = CyclicExecutor(clock, PERIOD_NS, 500_000, 10, CycleStats(200), 10**9)
+    controller = FakeController(clock)
+    service = ControllerService(executor, controller, FakeInputPort(), FakeOutputPort(),
+                                lambda: FakeBus(), bus, ServiceTiming(status_period_ns=10_000_000))
+    for stall_ns in [0] * 20 + [50_000_000]:
+        clock.inject_stall_ns(stall_ns)
+    service.run(max_cycles=60)
+    slots = [inputs.cycle for inputs in controller.inputs]
+    buckets = {slot * PERIOD_NS // 10_000_000 for slot in slots}
+    assert len(sent_ids(bus, STATUS_ID)) == len(buckets)
+    assert executor.counters.missed_slots > 0
+    service.shutdown()

@@ -213,7 +213,8 @@ class E2EConfig(_Model):
 
     enabled: bool = True
     max_counter_jump: int = Field(
-        default=3, ge=1, le=14, description="largest accepted alive-counter increment (1 = none lost)"
+        default=3, ge=1, le=14,
+        description="largest accepted alive-counter increment (1 = none lost)",
     )
 
 
@@ -264,7 +265,9 @@ class TransitionsConfig(_Model):
     rapid_mode_enabled: bool = True
     force_hysteresis_kn: float = Field(default=1.0, ge=0, le=1000)
     min_dwell_ms: float = Field(default=60.0, ge=0, le=10_000)
-    crossover_ms: float = Field(default=9.0, ge=0, le=1000, description="both valves of a chamber open")
+    crossover_ms: float = Field(
+        default=9.0, ge=0, le=1000, description="both valves of a chamber open"
+    )
     opening_ramp_ms: float = Field(default=30.0, ge=0, le=10_000, description="metering ramp-in")
 
     @property
@@ -313,7 +316,9 @@ DEFAULT_ROLES: dict[str, str] = {
 class CanConfig(_Model):
     """The CAN contract: which DBC, and which message/signal plays which role."""
 
-    dbc_file: Path = Field(default=Path("../dbc/cps.dbc"), description="relative to the config file")
+    dbc_file: Path = Field(
+        default=Path("../dbc/cps.dbc"), description="relative to the config file"
+    )
     roles: dict[str, str] = Field(default_factory=lambda: dict(DEFAULT_ROLES))
     status_period_ms: float = Field(default=10.0, gt=0, le=10_000)
 
@@ -434,7 +439,8 @@ class CpsConfig(_Model):
                     f"timeouts.{field} = {timeout_ms} is shorter than one cycle "
                     f"({self.cycle.period_ms} ms)"
                 )
-        if self.transitions.crossover_ms > self.transitions.min_dwell_ms and self.transitions.enabled:
+        transitions = self.transitions
+        if transitions.enabled and transitions.crossover_ms > transitions.min_dwell_ms:
             raise ValueError(
                 f"transitions.crossover_ms = {self.transitions.crossover_ms} must not exceed "
                 f"transitions.min_dwell_ms = {self.transitions.min_dwell_ms}"
@@ -472,7 +478,9 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key or any(not part for part in key.split(".")):
-        raise ConfigError(f"--set {text!r}: expected key.path=value, for example cycle.period_ms=1.5")
+        raise ConfigError(
+            f"--set {text!r}: expected key.path=value, for example cycle.period_ms=1.5"
+        )
     raw = raw.strip()
     try:
         value = tomllib.loads(f"v = {raw}")["v"]

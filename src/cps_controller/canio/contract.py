@@ -33,9 +33,9 @@ import can
 import cantools
 
 from cps_controller.canio import e2e
-from cps_controller.canio.frame import Frame
 from cps_controller.canio.codec import MessageCodec, SignalCodec, build_message
 from cps_controller.canio.compiled import compile_decoder, compile_encoder
+from cps_controller.canio.frame import Frame
 from cps_controller.config import DEFAULT_ROLES, CpsConfig
 from cps_controller.errors import ContractError
 

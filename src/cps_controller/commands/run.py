@@ -66,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def dump_timing(path: Path, stats: CycleStats) -> None:
-    """Save the stats ring (ns per cycle) to ``path`` (.npy): one row per channel, CHANNELS order."""
+    """Save the stats ring (ns per cycle) to ``path`` (.npy): one row per channel (CHANNELS)."""
     try:
         np.save(path, np.stack([stats.channel(name) for name in CHANNELS]))
     except OSError as err:

@@ -174,8 +174,9 @@ class Plant:
         )
         # At rest behind closed seat valves the trapped oil carries the load: start there, so a
         # run does not open with a pressure-settling transient the scenario did not ask for.
-        self.pressure_a_pa = pa_eq if pressure_a_pa is None else max(pressure_a_pa, self.cavitation_pa)
-        self.pressure_b_pa = pb_eq if pressure_b_pa is None else max(pressure_b_pa, self.cavitation_pa)
+        cavitation_pa = self.cavitation_pa
+        self.pressure_a_pa = pa_eq if pressure_a_pa is None else max(pressure_a_pa, cavitation_pa)
+        self.pressure_b_pa = pb_eq if pressure_b_pa is None else max(pressure_b_pa, cavitation_pa)
         self.time_s = 0.0
         self.cavitation_events = 0
         self.cavitation_cycles = 0

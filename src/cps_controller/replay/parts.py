@@ -5,32 +5,21 @@ Set-up only (raises ConfigError/ContractError/ValveMapError from the parts it bu
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig
-from cps_controller.errors import CpsError
+from cps_controller.core.controller import Controller
 from cps_controller.replay.offline import ReplayParts
-
-
-def _module(name: str) -> Any:
-    try:
-        return importlib.import_module(name)
-    except ImportError as err:  # a part not in this tree yet
-        raise CpsError(f"replay needs {name}, which cannot be imported: {err}") from err
+from cps_controller.valvemap_io import characteristic_from_config
 
 
 def build_parts(cfg: CpsConfig) -> ReplayParts:
     """A fresh controller, input port and output port for one replay of ``cfg``."""
-    contract_mod = _module("cps_controller.canio.contract")
-    port_mod = _module("cps_controller.canio.port")
-    core_mod = _module("cps_controller.core")
-    valvemap_io = _module("cps_controller.valvemap_io")
-    contract = contract_mod.Contract.from_config(cfg)
-    characteristic = valvemap_io.characteristic_from_config(cfg)
-    controller = core_mod.Controller(cfg, characteristic)
-    input_port = port_mod.InputPort(contract, cfg)
-    output_port = port_mod.OutputPort(contract)
+    contract = Contract.from_config(cfg)
+    characteristic = characteristic_from_config(cfg)
+    controller = Controller(cfg, characteristic)
+    input_port = InputPort(contract, cfg)
+    output_port = OutputPort(contract)
     ids: dict[int, tuple[str, str]] = {}
     for group in contract.groups:
         codec = contract.message(group)
@@ -38,7 +27,7 @@ def build_parts(cfg: CpsConfig) -> ReplayParts:
 
     def counters() -> dict[str, int]:
         raw = input_port.counters.as_dict()
-        return {str(k): int(v) for k, v in raw.items() if int(v) and k != "accepted"}
+        return {str(k): int(v) for k, v in raw.items() if int(v) and not k.startswith("accepted")}
 
     return ReplayParts(
         period_s=cfg.cycle.period_s,
