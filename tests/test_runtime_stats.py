@@ -58,3 +58,12 @@ def test_extra_quantiles_can_be_requested() -> None:
     summary = summarise_ns(values, (("median", 0.5), ("p99.9", 0.999)))
     at_or_below = np.count_nonzero(values <= summary["p99.9"] * 1e3)
     assert 0.999 * values.size <= at_or_below < values.size
+
+
+@given(st.lists(st.integers(0, 10**7), min_size=1, max_size=500))
+def test_the_partial_sort_quantiles_equal_numpys_higher_quantiles(values: list[int]) -> None:
+    """The O(n) quantiles are exactly numpy's 'higher' quantiles of the same samples."""
+    data = np.array(values, dtype=np.int64)
+    summary = summarise_ns(data, (("median", 0.5), ("p99", 0.99), ("p99.9", 0.999)))
+    for label, q in (("median", 0.5), ("p99", 0.99), ("p99.9", 0.999)):
+        assert summary[label] == round(float(np.quantile(data, q, method="higher")) / 1e3, 1)

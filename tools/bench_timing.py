@@ -38,6 +38,10 @@ import numpy.typing as npt
 
 REPO = Path(__file__).resolve().parents[1]
 QUANTILES = (("median", 0.5), ("p99", 0.99), ("p99.9", 0.999))
+# As in tests/test_bench_processes.py: input time-outs long enough that a VM stall of the plant
+# process does not look like a sensor fault, so the controller really controls all along.
+BENCH_SET = ["timeouts.chamber_pressures_ms=200", "timeouts.joystick_ms=200"]
+HISTOGRAM_US = 200_000  # cyclictest buckets (1 us each) up to 200 ms: VM stalls fit
 
 
 def free_port() -> int:
@@ -165,14 +169,16 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
             [*cli(), "plant", "--scenario", args.scenario, "--interface", "remote",
              "--channel", url, "--scenario-set", f"duration_s={run_s}",
              "--scenario-set", f"trajectory.stop_s={run_s - 1}",
-             "--sample-every", "100", "--report", str(work / "plant.json")],
+             "--sample-every", "100", "--report", str(work / "plant.json"), "--rt",
+             *[a for item in BENCH_SET for a in ("--set", item)]],
             stderr=logs["plant"], stdout=logs["plant"], env=env)
         processes.append(plant)
         time.sleep(1.0)
         controller = subprocess.Popen(
             [*cli(), "run", "--config", str(config), "--interface", "remote", "--channel", url,
              "--max-cycles", str(cycles), "--set", f"runtime.stats_interval_s={run_s * 2}",
-             "--timing-dump", str(work / "controller.npy")],
+             "--timing-dump", str(work / "controller.npy"),
+             *[a for item in BENCH_SET for a in ("--set", item)]],
             stderr=logs["controller"], stdout=logs["controller"], env=env)
         processes.append(controller)
         empty = subprocess.Popen(
@@ -186,7 +192,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
             cyclictest = subprocess.Popen(
                 [cyclictest_path, "-m", "-q", f"--priority={cfg.runtime.sched_fifo_priority}",
                  "--policy=fifo", f"--interval={period_ns // 1000}", f"--loops={cycles}",
-                 "--histogram=30000"],
+                 f"--histogram={HISTOGRAM_US}"],
                 stdout=subprocess.PIPE, stderr=logs["cyclictest"], text=True)
             processes.append(cyclictest)
         controller.wait(args.duration * 3 + 60)
@@ -231,6 +237,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
     if plant_report.exists():
         report = json.loads(plant_report.read_text())
         result["plant"] = {"states_seen": sorted({s for _, s in report["states"]}),
+                           "state_changes": len(report["states"]),
                            "executor": report.get("executor")}
     return result
 

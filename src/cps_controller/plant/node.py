@@ -24,6 +24,7 @@ import can
 from cps_controller.canio.contract import Accepted, Contract
 from cps_controller.config import BAR_TO_PA, CpsConfig
 from cps_controller.errors import ConfigError
+from cps_controller.plant.faults import PlantFaults
 from cps_controller.plant.model import Plant
 from cps_controller.plant.scenario import SensorFaultEvent
 from cps_controller.plant.valves import Currents
@@ -49,7 +50,8 @@ class PlantNode:
     """Wraps a :class:`Plant` with valve drivers and sensors speaking the CAN contract.
 
     ``load_at(t)`` is the external load (N, compressive positive), evaluated mid-step.
-    ``sensor_faults`` are scenario events applied to the chamber frame.
+    ``sensor_faults`` are scenario events applied to the chamber frame; ``faults`` are injected
+    plant faults (:mod:`.faults`: transducers, stuck poppets, supply collapse).
     """
 
     def __init__(
@@ -59,6 +61,7 @@ class PlantNode:
         plant: Plant,
         load_at: Callable[[float], float] | None = None,
         sensor_faults: Sequence[SensorFaultEvent] = (),
+        faults: PlantFaults | None = None,
     ) -> None:
         if cfg.plant is None:
             raise ConfigError(f"{cfg.name}: the plant node needs a [plant] section")
@@ -81,6 +84,8 @@ class PlantNode:
         self._stuck_bar: dict[str, float] = {}
         self.counters = NodeCounters()
         self.driver_currents_ma: Currents = _OFF
+        self.faults = faults if faults else None
+        self._nominal_supply_pa = plant.pressure_s_pa
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -135,6 +140,8 @@ class PlantNode:
                 values[key] = self._stuck_bar.setdefault(key, values[key])
             else:
                 values[key] = event.value_bar
+        if self.faults is not None:
+            self.faults.apply_sensors("chamber", values, time_s)
         return values
 
     def sense(self, time_s: float) -> list[can.Message]:
@@ -149,17 +156,15 @@ class PlantNode:
         if time_s + _EPS_S >= self._next_supply_s:
             while self._next_supply_s <= time_s + _EPS_S:
                 self._next_supply_s += SUPPLY_PERIOD_S
-            frames.append(
-                self._supply.frame(
-                    {
-                        "pressure_s": self._pressure_bar(p.pressure_s_pa),
-                        "pressure_t": self._pressure_bar(p.pressure_t_pa),
-                        "status_s": STATUS_OK,
-                        "status_t": STATUS_OK,
-                    },
-                    time_s,
-                )
-            )
+            supply = {
+                "pressure_s": self._pressure_bar(p.pressure_s_pa),
+                "pressure_t": self._pressure_bar(p.pressure_t_pa),
+                "status_s": STATUS_OK,
+                "status_t": STATUS_OK,
+            }
+            if self.faults is not None:
+                self.faults.apply_sensors("supply", supply, time_s)
+            frames.append(self._supply.frame(supply, time_s))
         return frames
 
     def advance(self, time_s: float) -> None:
@@ -168,6 +173,9 @@ class PlantNode:
         if currents is _OFF and self._last_valid_s is not None:
             self.counters.driver_timeout_cycles += 1
         self.driver_currents_ma = currents
+        if self.faults is not None:
+            currents = self.faults.currents(currents, time_s)
+            self.plant.pressure_s_pa = self.faults.supply_pa(self._nominal_supply_pa, time_s)
         dt = self.period_s
         load_n = 0.0 if self.load_at is None else self.load_at(time_s + 0.5 * dt)
         self.plant.step(dt, currents, load_n)

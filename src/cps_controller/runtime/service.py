@@ -432,7 +432,7 @@ class ControllerService(Generic[StateT]):
 
     def _on_interval(self, stats: CycleStats, counters: ExecutorCounters) -> None:
         """The canonical stats line: once per interval, never per cycle."""
-        summary = stats.summary_us()
+        summary = stats.summary_us(channels=("lateness", "compute"))
         fields: dict[str, Any] = {
             "cycles": counters.cycles,
             "overruns": counters.overruns,

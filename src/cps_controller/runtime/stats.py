@@ -8,6 +8,7 @@ optionally more quantiles) are computed once per stats interval, off the per-cyc
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -74,12 +75,14 @@ class CycleStats:
         return ordered
 
     def summary_us(
-        self, quantiles: Sequence[tuple[str, float]] = DEFAULT_QUANTILES
+        self,
+        quantiles: Sequence[tuple[str, float]] = DEFAULT_QUANTILES,
+        channels: Sequence[str] = CHANNELS,
     ) -> dict[str, dict[str, float]]:
         """Per channel: min, the quantiles, max, in microseconds (empty dict if no samples)."""
         if self._count == 0:
             return {}
-        return {name: summarise_ns(self.channel(name), quantiles) for name in CHANNELS}
+        return {name: summarise_ns(self.channel(name), quantiles) for name in channels}
 
 
 def summarise_ns(
@@ -94,8 +97,13 @@ def summarise_ns(
     data = np.asarray(values_ns, dtype=np.int64)
     if data.size == 0:
         return {}
-    result: dict[str, float] = {"min": round(float(data.min()) / 1e3, 1)}
-    for label, q in quantiles:
-        result[label] = round(float(np.quantile(data, q, method="higher")) / 1e3, 1)
-    result["max"] = round(float(data.max()) / 1e3, 1)
+    last = data.size - 1
+    # The "higher" quantile is the sample at index ceil(q * (n - 1)) of the sorted data; one
+    # partial sort (O(n)) finds them all, where a full sort would cost a cycle's budget.
+    indices = [min(last, math.ceil(q * last - 1e-9)) for _, q in quantiles]
+    ordered = np.partition(data, sorted({0, last, *indices}))
+    result: dict[str, float] = {"min": round(float(ordered[0]) / 1e3, 1)}
+    for (label, _), index in zip(quantiles, indices, strict=True):
+        result[label] = round(float(ordered[index]) / 1e3, 1)
+    result["max"] = round(float(ordered[last]) / 1e3, 1)
     return result

@@ -1,0 +1,119 @@
+"""Faults on the simulated bus: frames dropped, corrupted (E2E) or not sent at all.
+
+:class:`BusFaults` sits between the nodes of the lockstep simulation. Every frame either side
+sends passes :meth:`BusFaults.on_wire` (returns the frame, a corrupted copy, or None when it is
+lost); the controller's sends ask :meth:`BusFaults.send_fails` first (a failing ``bus.send``).
+Corruption re-protects what the fault does not target, so each fault trips one check only:
+
+- ``bad_crc``: byte 0 inverted (the CRC check fails);
+- ``repeat``: the alive counter of the group's previous frame, CRC recomputed (repeated counter);
+- ``skip=N``: from START on, the sender's counter runs N ahead, CRC recomputed (one jump of
+  N + 1; later frames step by one again).
+
+Real-time safe: never raises; a corrupted frame is one small copy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import can
+
+from cps_controller.canio import e2e
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.frame import Frame
+from cps_controller.faults.spec import DROP, E2E, SEND_ERROR, FaultSpec
+
+_EPS_S = 1e-9
+
+
+@dataclass(slots=True)
+class BusFaultCounters:
+    """What the bus faults did: frames dropped, corrupted and sends failed, by group."""
+
+    dropped: dict[str, int] = field(default_factory=dict)
+    corrupted: dict[str, int] = field(default_factory=dict)
+    send_failed: dict[str, int] = field(default_factory=dict)
+
+
+def _bump(counts: dict[str, int], key: str) -> None:
+    counts[key] = counts.get(key, 0) + 1
+
+
+class BusFaults:
+    """The bus-side faults of one run over the contract's message IDs."""
+
+    def __init__(self, contract: Contract, specs: Sequence[FaultSpec]) -> None:
+        self._group_of: dict[int, str] = {}
+        self._id_state: dict[str, int] = {}
+        for group in contract.groups:
+            codec = contract.message(group)
+            self._group_of[int(codec.frame_id)] = group
+            self._id_state[group] = int(codec.id_state)
+        self._drops = [s for s in specs if s.family == DROP]
+        self._e2e = [s for s in specs if s.family == E2E]
+        self._send_errors = [s for s in specs if s.family == SEND_ERROR]
+        self._fired: set[int] = set()  # one-shot faults already used (by index in _e2e)
+        self._last_counter: dict[str, int] = {}
+        self.counters = BusFaultCounters()
+        self.enabled = bool(self._drops or self._e2e or self._send_errors)
+
+    def group_of(self, msg: can.Message) -> str | None:
+        """The contract group of a standard frame, None for anything else."""
+        if msg.is_extended_id:
+            return None
+        return self._group_of.get(msg.arbitration_id)
+
+    def send_fails(self, group: str, time_s: float) -> bool:
+        """True if the controller's send of a ``group`` frame at ``time_s`` fails."""
+        for spec in self._send_errors:
+            if spec.target == group and spec.active(time_s):
+                _bump(self.counters.send_failed, group)
+                return True
+        return False
+
+    def on_wire(self, msg: can.Message, time_s: float) -> can.Message | None:
+        """The frame as the receivers see it at ``time_s``: unchanged, corrupted or lost."""
+        if not self.enabled:
+            return msg
+        group = self.group_of(msg)
+        if group is None:
+            return msg
+        for spec in self._drops:
+            if spec.target == group and spec.active(time_s):
+                _bump(self.counters.dropped, group)
+                return None
+        word = int.from_bytes(msg.data, "little")
+        original = word
+        counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
+        for index, spec in enumerate(self._e2e):
+            if spec.target != group:
+                continue
+            if spec.one_shot:
+                if index in self._fired or time_s < spec.start_s - _EPS_S:
+                    continue
+                self._fired.add(index)
+            elif not spec.active(time_s):
+                continue
+            if spec.mode == "skip":
+                counter = (counter + int(spec.value)) & e2e.COUNTER_MASK
+                word = self._protect(group, word, counter)
+            elif spec.mode == "repeat":
+                counter = self._last_counter.get(group, counter)
+                word = self._protect(group, word, counter)
+            elif spec.mode == "bad_crc":
+                word ^= 0xFF
+        self._last_counter[group] = counter
+        if word == original:
+            return msg
+        _bump(self.counters.corrupted, group)
+        return Frame(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+                     is_extended_id=False, dlc=msg.dlc, data=word.to_bytes(len(msg.data),
+                                                                          "little"),
+                     check=False)
+
+    def _protect(self, group: str, word: int, counter: int) -> int:
+        word = (word & ~(e2e.COUNTER_MASK << e2e.COUNTER_SHIFT) & ~0xFF) | (
+            counter << e2e.COUNTER_SHIFT)
+        return word | e2e.e2e_crc_of_word(self._id_state[group], word)

@@ -1,0 +1,225 @@
+"""The fault-specification grammar of ``simulate --inject`` and of scenario files' ``faults``.
+
+One fault is one string (no spaces)::
+
+    SPEC     := WHAT "@" START [ "+" DURATION ]
+    START    := seconds of simulated time, >= 0 ("2", "2.0", "2.0s")
+    DURATION := seconds, > 0; without it the fault lasts to the end of the run, except the
+                one-shot E2E faults bad_crc and repeat, which hit the first frame at or after
+                START only
+    WHAT     := SENSOR ":" SENSOR_FAULT          a transducer inside the machine
+              | "drop:" GROUP                    the group's frames vanish from the bus
+              | "e2e:" GROUP ":" E2E_FAULT       the group's frames are corrupted on the bus
+              | "send_error:" OUT_GROUP          the controller's send of that frame fails
+              | "joystick_loss" [ "=" ("drop" | "release") ]   the operator's joystick
+              | "valve:" VALVE ":" ("stuck_open" | "stuck_closed")   a poppet in the plant
+              | "supply_collapse=" PRESSURE      the pump's supply pressure falls to PRESSURE
+    SENSOR   := chamber_a | chamber_b | supply | supply_s | supply_t   (supply = p_S and p_T)
+    SENSOR_FAULT := stuck                        reading frozen at its value at START
+              | drift=RATE                       reading += RATE * (t - START), RATE in bar/s
+              | spikes=PRESSURE                  one sample in 20 (seeded) off by +-PRESSURE
+              | out_of_range[=PRESSURE]          reading replaced by PRESSURE (default 480 bar)
+              | status_error | not_available     the status signal says 1 / 2
+    GROUP    := joystick | chamber | supply | position | currents | status
+    OUT_GROUP := currents | status
+    E2E_FAULT := bad_crc | repeat | skip=N       CRC byte inverted / alive counter of the
+                                                 previous frame / counter jumps ahead by N (1..15)
+    VALVE    := PA | AT | PB | BT
+    PRESSURE := number with optional unit "bar" (80, 80bar); RATE := number ["bar/s"]
+
+Examples: ``chamber_a:stuck@2.0``, ``chamber_b:drift=5bar/s@1.5``, ``drop:chamber@2.0+0.05``,
+``e2e:joystick:skip=5@1.0``, ``valve:PA:stuck_open@2.0``, ``supply_collapse=60bar@2.0``.
+Parsing is set-up work: :func:`parse_fault` raises :class:`ScenarioError` naming the spec, the
+part at fault and this grammar; nothing here runs in a cycle.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Final
+
+from cps_controller.errors import ScenarioError
+
+GRAMMAR: Final = (
+    "WHAT@START[+DURATION] with WHAT one of: "
+    "SENSOR:(stuck|drift=RATEbar/s|spikes=Pbar|out_of_range[=Pbar]|status_error|not_available) "
+    "with SENSOR in chamber_a, chamber_b, supply, supply_s, supply_t; "
+    "drop:GROUP; e2e:GROUP:(bad_crc|repeat|skip=N); send_error:(currents|status); "
+    "joystick_loss[=drop|release]; valve:(PA|AT|PB|BT):(stuck_open|stuck_closed); "
+    "supply_collapse=Pbar; GROUP in joystick, chamber, supply, position, currents, status; "
+    "times in s (e.g. chamber_a:stuck@2.0, drop:chamber@2.0+0.05)"
+)
+
+SENSORS: Final = ("chamber_a", "chamber_b", "supply", "supply_s", "supply_t")
+SENSOR_MODES: Final = ("stuck", "drift", "spikes", "out_of_range", "status_error",
+                       "not_available")
+GROUPS: Final = ("joystick", "chamber", "supply", "position", "currents", "status")
+OUTPUT_GROUPS: Final = ("currents", "status")
+E2E_MODES: Final = ("bad_crc", "repeat", "skip")
+ONE_SHOT_E2E: Final = ("bad_crc", "repeat")
+VALVES: Final = ("PA", "AT", "PB", "BT")
+DEFAULT_OUT_OF_RANGE_BAR: Final = 480.0
+
+# Faults by where they act (the "family").
+SENSOR, DROP, E2E, SEND_ERROR, JOYSTICK_LOSS, VALVE, SUPPLY_COLLAPSE = (
+    "sensor", "drop", "e2e", "send_error", "joystick_loss", "valve", "supply_collapse")
+
+_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+_TIME_RE = re.compile(rf"^({_NUMBER})s?$")
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSpec:
+    """One parsed fault. Times in s; ``value`` in the unit its mode names (bar, bar/s, count).
+
+    ``target`` is the sensor, group or valve; ``mode`` the fault's kind within its family.
+    ``end_s`` is ``inf`` for a fault that lasts to the end; one-shot faults have
+    ``one_shot = True`` and hit the first frame at or after ``start_s``.
+    """
+
+    text: str
+    family: str
+    target: str
+    mode: str
+    start_s: float
+    end_s: float = math.inf
+    value: float = math.nan
+    one_shot: bool = False
+
+    def active(self, time_s: float) -> bool:
+        """True while the fault acts at ``time_s`` (s); 1 ns of slack for the cycle grid."""
+        return self.start_s - 1e-9 <= time_s < self.end_s - 1e-9
+
+
+def _fail(text: str, problem: str) -> ScenarioError:
+    return ScenarioError(f"fault spec {text!r}: {problem}; expected {GRAMMAR}")
+
+
+def _number(text: str, part: str, unit_pattern: str, what: str) -> float:
+    match = re.fullmatch(rf"({_NUMBER})(?:{unit_pattern})?", part)
+    if match is None:
+        raise _fail(text, f"{what} {part!r} is not a number")
+    value = float(match.group(1))
+    if not math.isfinite(value):
+        raise _fail(text, f"{what} {part!r} is not finite")
+    return value
+
+
+def _split_value(text: str, item: str) -> tuple[str, str | None]:
+    name, sep, value = item.partition("=")
+    return name, (value if sep else None)
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """Parse one spec string (grammar in the module docstring). Raises ScenarioError."""
+    if not isinstance(text, str) or not text.strip():
+        raise _fail(str(text), "empty")
+    spec = text.strip()
+    what, at, when = spec.rpartition("@")
+    if not at or not what:
+        raise _fail(spec, "no '@START' time")
+    start_text, plus, duration_text = when.partition("+")
+    start_match = _TIME_RE.fullmatch(start_text)
+    if start_match is None:
+        raise _fail(spec, f"start time {start_text!r} is not a number of seconds")
+    start_s = float(start_match.group(1))
+    if not (math.isfinite(start_s) and start_s >= 0.0):
+        raise _fail(spec, f"start time {start_text!r} must be >= 0")
+    end_s = math.inf
+    if plus:
+        duration_match = _TIME_RE.fullmatch(duration_text)
+        if duration_match is None:
+            raise _fail(spec, f"duration {duration_text!r} is not a number of seconds")
+        duration_s = float(duration_match.group(1))
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise _fail(spec, f"duration {duration_text!r} must be > 0")
+        end_s = start_s + duration_s
+    parts = what.split(":")
+    head_name, head_value = _split_value(spec, parts[0])
+
+    def build(family: str, target: str, mode: str, value: float = math.nan,
+              one_shot: bool = False) -> FaultSpec:
+        return FaultSpec(spec, family, target, mode, start_s,
+                         start_s if one_shot and not plus else end_s, value,
+                         one_shot and not plus)
+
+    if head_name == "joystick_loss" and len(parts) == 1:
+        mode = head_value or "drop"
+        if mode not in ("drop", "release"):
+            raise _fail(spec, f"joystick_loss mode {mode!r} is not drop or release")
+        return build(JOYSTICK_LOSS, "joystick", mode)
+    if head_name == "supply_collapse" and len(parts) == 1:
+        if head_value is None:
+            raise _fail(spec, "supply_collapse needs =PRESSURE (e.g. supply_collapse=60bar)")
+        pressure = _number(spec, head_value, "bar", "pressure")
+        if not 0.0 <= pressure <= 500.0:
+            raise _fail(spec, f"collapse pressure {pressure} bar outside 0..500 bar")
+        return build(SUPPLY_COLLAPSE, "supply", "collapse", pressure)
+    if head_value is not None:
+        raise _fail(spec, f"{parts[0]!r} takes no '=' value")
+    if head_name in SENSORS and len(parts) == 2:
+        mode, raw = _split_value(spec, parts[1])
+        if mode not in SENSOR_MODES:
+            raise _fail(spec, f"sensor fault {mode!r} is not one of {', '.join(SENSOR_MODES)}")
+        value = math.nan
+        if mode == "drift":
+            if raw is None:
+                raise _fail(spec, "drift needs =RATE (e.g. drift=5bar/s)")
+            value = _number(spec, raw, "bar/s", "drift rate")
+        elif mode == "spikes":
+            if raw is None:
+                raise _fail(spec, "spikes needs =PRESSURE (e.g. spikes=80bar)")
+            value = _number(spec, raw, "bar", "spike amplitude")
+        elif mode == "out_of_range":
+            value = DEFAULT_OUT_OF_RANGE_BAR if raw is None else _number(
+                spec, raw, "bar", "reading")
+        elif raw is not None:
+            raise _fail(spec, f"sensor fault {mode!r} takes no '=' value")
+        return build(SENSOR, head_name, mode, value)
+    if head_name == "drop" and len(parts) == 2:
+        if parts[1] not in GROUPS:
+            raise _fail(spec, f"group {parts[1]!r} is not one of {', '.join(GROUPS)}")
+        return build(DROP, parts[1], "drop")
+    if head_name == "e2e" and len(parts) == 3:
+        group = parts[1]
+        if group not in GROUPS:
+            raise _fail(spec, f"group {group!r} is not one of {', '.join(GROUPS)}")
+        mode, raw = _split_value(spec, parts[2])
+        if mode not in E2E_MODES:
+            raise _fail(spec, f"E2E fault {mode!r} is not one of {', '.join(E2E_MODES)}")
+        if mode == "skip":
+            if raw is None:
+                raise _fail(spec, "skip needs =N (counter values skipped, 1..15)")
+            count = _number(spec, raw, "", "skip count")
+            if count != int(count) or not 1 <= count <= 15:
+                raise _fail(spec, f"skip count {raw!r} must be an integer 1..15")
+            return build(E2E, group, mode, count)
+        if raw is not None:
+            raise _fail(spec, f"E2E fault {mode!r} takes no '=' value")
+        return build(E2E, group, mode, one_shot=True)
+    if head_name == "send_error" and len(parts) == 2:
+        if parts[1] not in OUTPUT_GROUPS:
+            raise _fail(spec, f"send_error group {parts[1]!r} is not currents or status")
+        return build(SEND_ERROR, parts[1], "send_error")
+    if head_name == "valve" and len(parts) == 3:
+        if parts[1] not in VALVES:
+            raise _fail(spec, f"valve {parts[1]!r} is not one of {', '.join(VALVES)}")
+        if parts[2] not in ("stuck_open", "stuck_closed"):
+            raise _fail(spec, f"valve fault {parts[2]!r} is not stuck_open or stuck_closed")
+        return build(VALVE, parts[1], parts[2])
+    raise _fail(spec, f"unknown fault {what!r}")
+
+
+def parse_faults(texts: list[str] | tuple[str, ...], source: str = "") -> list[FaultSpec]:
+    """Parse several specs; ``source`` (a file name) is prefixed to an error's message."""
+    specs = []
+    for text in texts:
+        try:
+            specs.append(parse_fault(text))
+        except ScenarioError as err:
+            if not source:
+                raise
+            raise ScenarioError(f"{source}: {err}") from err
+    return specs
