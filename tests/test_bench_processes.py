@@ -3,8 +3,10 @@
 Wall-clock timing is never asserted (the VM stalls for tens of ms): the checks are the state
 sequence, E2E counters, the status cadence counted with generous bounds, and what the plant's
 valve drivers did when the controller died or was stopped. The bench config raises the input
-timeouts to 200 ms so a VM stall does not look like a sensor fault; a lockstep run never has
-stale inputs, so this does not change the reference sequence.
+timeouts to 1 s and runtime.safe_after_overruns to 1000, so VM stalls (up to ~200 ms seen,
+and bursts of late cycles) do not look like sensor faults or a failing loop; a lockstep run has
+neither stale inputs nor overruns, so this does not change the reference sequence. (The
+executor's overrun -> SAFE path is covered on a simulated clock in test_runtime_*.)
 """
 
 from __future__ import annotations
@@ -29,7 +31,10 @@ pytestmark = pytest.mark.bench
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = "compressive"
-BENCH_SET = ["timeouts.chamber_pressures_ms=200", "timeouts.joystick_ms=200"]
+BENCH_SET = [
+    "timeouts.chamber_pressures_ms=1000", "timeouts.joystick_ms=1000",
+    "runtime.safe_after_overruns=1000",
+]
 START_TIMEOUT_S = 20.0
 # compressive.toml: the 40 kN load is fully in from 2.5 s to 5.0 s, extending at 200 mm/s
 # until 3.2 s. The controller is stopped at ~2.8 s; the run ends at 4.5 s, load still held.

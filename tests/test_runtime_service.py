@@ -318,3 +318,12 @@ def test_after_a_stall_one_status_goes_out_not_a_burst() -> None:
     assert len(sent_ids(bus, STATUS_ID)) == len(buckets)
     assert executor.counters.missed_slots > 0
     service.shutdown()
+
+
+def test_shutdown_twice_sends_the_zero_currents_once(rig: Rig) -> None:
+    """A second shutdown neither re-opens the bus nor sends again."""
+    rig.service.run(max_cycles=2)
+    assert rig.service.shutdown()
+    sent = len(rig.bus.sent)
+    assert rig.service.shutdown()
+    assert len(rig.bus.sent) == sent and len(rig.buses) == 1

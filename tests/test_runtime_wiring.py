@@ -1,4 +1,4 @@
-"""Wiring the live service from the config: loop settings, watchdog, a full build on a virtual bus."""
+"""Wiring the live service from the config: loop settings, watchdog, a build on a virtual bus."""
 
 from __future__ import annotations
 

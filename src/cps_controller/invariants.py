@@ -9,15 +9,30 @@ Invariants:
 - both valves of one chamber (PA+AT, PB+BT) are energised together only while the core reports
   ``FaultFlag.CROSSOVER`` (the bounded cross-over window);
 - valves that Table 1 closes in the reported state are at exactly 0 mA (outside cross-over);
-- no valve is energised while the joystick is stale, not enabled, or the state is O / SAFE.
+- no valve is energised while the joystick is stale, not enabled, its deflection is not a
+  number within +-100.5 %, or the state is O / SAFE;
+- frames the controller produces (:meth:`InvariantChecker.check_frame`): ``CPS_Status`` at its
+  period (consecutive status frames floor(P/T) or ceil(P/T) cycles apart, never more than
+  ceil(P/T) cycles without one), every output group's alive counter +1 mod 16 from frame to
+  frame, timestamps finite and non-decreasing;
+- counters (:meth:`InvariantChecker.check_counters`): every named count is a non-negative int
+  that never decreases.
+
+A violation is counted (``violation_count``, ``by_rule``), kept as an example and as an
+``invariant_violated`` :class:`~cps_controller.core.types.Event` (both capped at
+``MAX_EXAMPLES``, so a long run's memory stays flat). The shell turns a non-zero count into the
+summary's ``INVARIANT_VIOLATION`` flag and a non-zero exit status.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+
+import can
 
 from cps_controller.config import CpsConfig
-from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs
+from cps_controller.core.types import ControlState, Event, FaultFlag, Inputs, Outputs
 
 S = ControlState
 # Valves Table 1 keeps closed (PA, AT, PB, BT) per state; FALLBACK is checked by chamber only.
@@ -33,22 +48,115 @@ CLOSED_IN_STATE: dict[ControlState, tuple[bool, bool, bool, bool]] = {
 }
 VALVES = ("PA", "AT", "PB", "BT")
 MAX_EXAMPLES = 20
+#: Deflection beyond which a joystick reading is invalid (%; the DBC's +-100 plus rounding).
+DEFLECTION_VALID_PERCENT = 100.5
 _CROSSOVER = int(FaultFlag.CROSSOVER)
+_COUNTER_MASK = 0xF  # the contract's alive counter: the low nibble of byte 1
 
 
 class InvariantChecker:
     """Counts violations and keeps the first few as examples (cycle, rule, details)."""
 
-    def __init__(self, cfg: CpsConfig) -> None:
+    def __init__(self, cfg: CpsConfig, output_ids: Mapping[int, str] | None = None,
+                 status_id: int | None = None) -> None:
+        """``output_ids`` maps the controller's output frame IDs to their group names and
+        ``status_id`` is CPS_Status's ID (both needed by :meth:`check_frame` only)."""
         self._i_max_ma = cfg.valves.max_current_ma
         self._joystick_timeout_s = cfg.timeouts.joystick_s
+        period_ns = cfg.cycle.period_ns
+        status_ns = round(cfg.can.status_period_ms * 1e6)
+        self._status_min_gap = max(1, status_ns // period_ns)
+        self._status_max_gap = max(1, -(-status_ns // period_ns))
+        self._output_ids = dict(output_ids or {})
+        self._status_id = status_id
+        self._last_status_cycle: int | None = None
+        self._status_missing_reported = False
+        self._last_counter: dict[int, int] = {}
+        self._last_timestamp_s = -math.inf
+        self._counters: dict[str, dict[str, int]] = {}
         self.violation_count = 0
+        self.by_rule: dict[str, int] = {}
         self.examples: list[dict[str, object]] = []
+        self.events: list[Event] = []
 
     def _violate(self, cycle: int, rule: str, details: str) -> None:
         self.violation_count += 1
+        self.by_rule[rule] = self.by_rule.get(rule, 0) + 1
         if len(self.examples) < MAX_EXAMPLES:
             self.examples.append({"cycle": cycle, "rule": rule, "details": details})
+            self.events.append(Event(cycle, "invariant_violated",
+                                     {"rule": rule, "details": details}))
+
+    def resync(self) -> None:
+        """Forget the frame history (a log gap was skipped): the next frames start afresh."""
+        self._last_status_cycle = None
+        self._status_missing_reported = False
+        self._last_counter.clear()
+
+    def check_frame(self, cycle: int, msg: can.Message) -> None:
+        """Check one frame the controller produced in ``cycle`` (IDs from ``output_ids``)."""
+        timestamp_s = float(msg.timestamp)
+        if not timestamp_s >= self._last_timestamp_s or not math.isfinite(timestamp_s):
+            self._violate(cycle, "timestamp_order",
+                          f"0x{msg.arbitration_id:X} at {timestamp_s} s after "
+                          f"{self._last_timestamp_s} s")
+        else:
+            self._last_timestamp_s = timestamp_s
+        frame_id = msg.arbitration_id
+        group = self._output_ids.get(frame_id)
+        if group is None:
+            return
+        data = msg.data
+        if len(data) >= 2:
+            counter = data[1] & _COUNTER_MASK
+            previous = self._last_counter.get(frame_id)
+            if previous is not None and counter != (previous + 1) & _COUNTER_MASK:
+                self._violate(cycle, "alive_counter",
+                              f"{group}: alive counter {previous} -> {counter}")
+            self._last_counter[frame_id] = counter
+        if frame_id == self._status_id:
+            last = self._last_status_cycle
+            if last is not None:
+                gap = cycle - last
+                if not self._status_min_gap <= gap <= self._status_max_gap:
+                    self._violate(cycle, "status_period",
+                                  f"status {gap} cycles after the previous one, expected "
+                                  f"{self._status_min_gap}..{self._status_max_gap}")
+            self._last_status_cycle = cycle
+            self._status_missing_reported = False
+
+    def end_cycle(self, cycle: int) -> None:
+        """After a cycle's frames: a status frame overdue by more than one period is a fault."""
+        last = self._last_status_cycle
+        if (last is not None and not self._status_missing_reported
+                and cycle - last > self._status_max_gap):
+            self._status_missing_reported = True
+            self._violate(cycle, "status_missing",
+                          f"no status frame for {cycle - last} cycles "
+                          f"(period {self._status_max_gap} cycles)")
+
+    def check_counters(self, cycle: int, name: str, counters: Mapping[str, object]) -> None:
+        """Every count in ``counters`` is a non-negative int that never went down."""
+        previous = self._counters.get(name, {})
+        flat: dict[str, object] = {}
+        for key, value in counters.items():
+            if isinstance(value, Mapping):
+                for sub, sub_value in value.items():
+                    flat[f"{key}.{sub}"] = sub_value
+            else:
+                flat[key] = value
+        current: dict[str, int] = {}
+        for key, value in flat.items():
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                self._violate(cycle, "counter_value", f"{name}.{key} = {value!r}")
+                continue
+            current[key] = value
+            old = previous.get(key)
+            if old is not None and value < old:
+                self._violate(cycle, "counter_decreased", f"{name}.{key}: {old} -> {value}")
+        for key in previous.keys() - current.keys():
+            self._violate(cycle, "counter_vanished", f"{name}.{key} was {previous[key]}")
+        self._counters[name] = current
 
     def check(self, cycle: int, inputs: Inputs, outputs: Outputs) -> bool:
         """Check one cycle; True when every invariant holds."""
@@ -70,9 +178,14 @@ class InvariantChecker:
                 if must_close and current != 0.0:
                     self._violate(cycle, "closed_valve_energised",
                                   f"{name} = {current} mA in state {outputs.state.name}")
-        joystick_ok = inputs.enable and inputs.joystick_age_s <= self._joystick_timeout_s
+        deflection = inputs.deflection_percent
+        joystick_ok = (
+            inputs.enable
+            and inputs.joystick_age_s <= self._joystick_timeout_s
+            and -DEFLECTION_VALID_PERCENT <= deflection <= DEFLECTION_VALID_PERCENT
+        )
         if not joystick_ok and any(c != 0.0 for c in currents):
             self._violate(cycle, "energised_without_joystick",
                           f"currents {currents} mA with joystick enable={inputs.enable} "
-                          f"age={inputs.joystick_age_s:.4f} s")
+                          f"age={inputs.joystick_age_s:.4f} s deflection={deflection} %")
         return self.violation_count == before

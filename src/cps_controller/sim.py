@@ -9,7 +9,13 @@ replays onto the same cycle grid. Per cycle:
    and the operator's joystick frame (10 ms), all sampled at t_k;
 2. the controller drains its endpoint into the input port, snapshots ``Inputs``, steps the
    core, sends ``CPS_ValveCurrents`` (and ``CPS_Status`` by :func:`schedule.status_due`);
-3. the machine drains the currents into the valve drivers and integrates [t_k, t_k + period].
+3. the machine drains the currents into the valve drivers and integrates [t_k, t_k + period];
+4. the invariant checker checks the cycle's inputs, outputs and produced frames.
+
+Faults (``faults`` argument, ``--inject``, scenario ``faults = [...]``; grammar in
+:mod:`cps_controller.faults.spec`) act on the frames between the nodes (dropped, corrupted,
+failed sends) or inside the machine (transducers, stuck poppets, supply collapse), never in the
+controller. :class:`Lockstep` runs cycle by cycle (the soak tool uses it without recording).
 
 The plant never sees the controller's state: only the frames. This module returns data
 (:class:`SimulationResult`); writing files is :func:`write_outputs`'s job.
@@ -23,7 +29,7 @@ import itertools
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,8 +40,9 @@ from cps_controller.canio.contract import Contract
 from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig
 from cps_controller.core.controller import Controller
-from cps_controller.core.types import ControlState, Event, FaultFlag
+from cps_controller.core.types import ControlState, Event, FaultFlag, Outputs
 from cps_controller.errors import ScenarioError
+from cps_controller.faults import FaultSpec, build_plan, parse_fault, parse_faults
 from cps_controller.invariants import InvariantChecker
 from cps_controller.plant.build import build_machine
 from cps_controller.plant.scenario import Scenario, load_scenario
@@ -110,102 +117,252 @@ def load_run(
         config_ref = json.dumps(str(config_path.resolve()))
         scenario_overrides = [*scenario_overrides, f"config={config_ref}"]
     scenario = load_scenario(find_scenario(scenario_ref), scenario_overrides)
+    scenario_faults(scenario)  # a bad fault spec in the file fails here, naming the file
     cfg = scenario.load_parameters(config_overrides)
     return scenario, cfg
+
+
+#: The summary's flag for a run with invariant violations (FaultFlag's 16 bits are all taken).
+INVARIANT_FLAG = "INVARIANT_VIOLATION"
+MAX_LISTED = 1000  # states / transitions / events listed in a result, then only counted
+COUNTER_CHECK_CYCLES = 64  # how often the port and node counters are checked for monotony
+_BUS_ERROR = int(FaultFlag.BUS_ERROR)
+
+
+def scenario_faults(scenario: Scenario, extra: Sequence[str | FaultSpec] = ()) -> list[FaultSpec]:
+    """The scenario file's ``faults`` and ``extra`` (``--inject``), parsed. Raises ScenarioError."""
+    specs = parse_faults(list(scenario.faults), source=str(scenario.source_path))
+    for item in extra:
+        specs.append(item if isinstance(item, FaultSpec) else parse_fault(item))
+    return specs
+
+
+class Lockstep:
+    """One lockstep run, cycle by cycle: :meth:`step` advances one cycle, :meth:`result` sums up.
+
+    ``faults`` are injected between the nodes or inside the machine (:mod:`cps_controller.faults`).
+    ``record_frames`` keeps every frame on the bus; ``record_series`` keeps the per-cycle rows;
+    ``meter_energy`` runs the energy meter. Without them a run's memory stays flat (soak).
+    A failing controller send is handled as the runtime does: BUS_ERROR (the core goes SAFE),
+    the bus is closed and re-opened after ``bus.reopen_delay_ms``; frames meanwhile are lost.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        cfg: CpsConfig,
+        *,
+        faults: Sequence[str | FaultSpec] = (),
+        record_frames: bool = True,
+        record_series: bool = True,
+        meter_energy: bool = True,
+    ) -> None:
+        self.scenario = scenario
+        self.cfg = cfg
+        self.contract = contract = Contract.from_config(cfg)
+        self.characteristic = characteristic = characteristic_from_config(cfg)
+        self.controller = Controller(cfg, characteristic)
+        self.machine = machine = build_machine(scenario, cfg, contract, characteristic)
+        specs = scenario_faults(scenario, faults)
+        self.plan = plan = build_plan(specs, contract,
+                                      max_current_ma=cfg.valves.max_current_ma,
+                                      seed=cfg.plant.seed if cfg.plant is not None else 0)
+        if plan.plant:
+            machine.node.faults = plan.plant
+        if plan.joystick_loss_s is not None and plan.joystick_loss_s < machine.operator.loss_time_s:
+            machine.operator.loss_time_s = plan.joystick_loss_s
+            machine.operator.loss_mode = plan.joystick_loss_mode
+        self.bus_faults = plan.bus
+        self.in_port = InputPort(contract, cfg)
+        self.out_port = OutputPort(contract)
+        currents_id = int(contract.message("currents").frame_id)
+        status_id = int(contract.message("status").frame_id)
+        self.checker = InvariantChecker(cfg, {currents_id: "currents", status_id: "status"},
+                                        status_id)
+        channel = f"cps-lockstep-{next(_channel_numbers)}"
+        self._ctrl_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self._machine_bus = can.Bus(interface="virtual", channel=channel,
+                                    preserve_timestamps=True)
+        self.period_s = cfg.cycle.period_s
+        self._period_ns = cfg.cycle.period_ns
+        self._status_ns = round(cfg.can.status_period_ms * 1e6)
+        self._reopen_s = cfg.bus.reopen_delay_ms * 1e-3
+        self.n_cycles = max(1, round(scenario.duration_s / self.period_s))
+        self.cycle = 0
+        self.state = self.controller.initial_state()
+        self.outputs: Outputs | None = None
+        self.rows: list[tuple[Any, ...]] | None = [] if record_series else None
+        self.frames: list[can.Message] | None = [] if record_frames else None
+        self.meter_energy = meter_energy
+        self.events: list[Event] = []
+        self.events_dropped = 0
+        self.states_seq: list[str] = [ControlState.O.name]
+        self.transitions: list[dict[str, Any]] = []
+        self.transition_count = 0
+        self.fault_union = 0
+        self.bus_errors = 0
+        self.bus_down_cycles = 0
+        self._bus_down_until_s: float | None = None
+        self._last_state = ControlState.O
+        self._closed = False
+
+    # -- the cycle ---------------------------------------------------------------------------
+
+    def _wire(self, msg: can.Message, time_s: float, bus: can.BusABC) -> None:
+        on_wire = self.bus_faults.on_wire(msg, time_s) if self.bus_faults.enabled else msg
+        if on_wire is None:
+            return
+        bus.send(on_wire)
+        if self.frames is not None:
+            self.frames.append(on_wire)
+
+    def _send(self, group: str, msg: can.Message, time_s: float) -> bool:
+        """The controller's send; a failing send closes the bus like the runtime's does."""
+        if self._bus_down_until_s is not None:
+            return False
+        if self.bus_faults.enabled and self.bus_faults.send_fails(group, time_s):
+            self.bus_errors += 1
+            self._bus_down_until_s = time_s + self._reopen_s
+            return False
+        self._wire(msg, time_s, self._ctrl_bus)
+        return True
+
+    def step(self) -> Outputs:
+        """Run cycle ``self.cycle`` and advance; returns the controller's outputs."""
+        k = self.cycle
+        t = k * self._period_ns * 1e-9
+        machine = self.machine
+        plant = machine.plant
+        node = machine.node
+        if self.bus_faults.enabled:
+            self.bus_faults.advance(t)
+        for sent in node.sense(t) + machine.operator.frames(t, plant.position_m):
+            self._wire(sent, t, self._machine_bus)
+        down_until = self._bus_down_until_s
+        if down_until is not None and t + 1e-9 >= down_until:
+            self._bus_down_until_s = down_until = None  # re-opened: a fresh, empty bus
+        bus_down = down_until is not None
+        in_port = self.in_port
+        while (received := self._ctrl_bus.recv(0)) is not None:
+            if not bus_down:
+                in_port.feed(received, t)
+        inputs = in_port.snapshot(k, t)
+        if bus_down:
+            self.bus_down_cycles += 1
+            inputs = dataclasses.replace(inputs, external_faults=_BUS_ERROR)
+        self.state, outputs, step_events = self.controller.step(self.state, inputs)
+        checker = self.checker
+        currents = self.out_port.currents_frame(outputs, t)
+        checker.check_frame(k, currents)
+        sent_currents = self._send("currents", currents, t)
+        if status_due(k, self._period_ns, self._status_ns):
+            status = self.out_port.status_frame(outputs, 0, t)
+            checker.check_frame(k, status)
+            if sent_currents:
+                self._send("status", status, t)
+        checker.end_cycle(k)
+        while (received := self._machine_bus.recv(0)) is not None:
+            node.on_frame(received, t)
+        node.advance(t)
+        checker.check(k, inputs, outputs)
+        if not k % COUNTER_CHECK_CYCLES:
+            self.check_counters()
+        if step_events:
+            room = MAX_LISTED - len(self.events)
+            if room >= len(step_events):
+                self.events.extend(step_events)
+            else:
+                self.events.extend(step_events[:max(room, 0)])
+                self.events_dropped += len(step_events) - max(room, 0)
+        if outputs.state is not self._last_state:
+            self.transition_count += 1
+            if len(self.transitions) < MAX_LISTED:
+                self.transitions.append(
+                    {"t_s": round(t, 6), "from": self._last_state.name, "to": outputs.state.name}
+                )
+                self.states_seq.append(outputs.state.name)
+            self._last_state = outputs.state
+        self.fault_union |= outputs.fault_flags
+        flows = plant.mean_flows_m3_s
+        energy = machine.energy
+        if self.meter_energy:
+            energy.add(self.period_s, outputs.state.name, plant.pressure_s_pa, flows[0], flows[2],
+                       plant.velocity_m_s, plant.load_force_n)
+        if self.rows is not None:
+            self.rows.append((
+                t, plant.position_m, plant.velocity_m_s, outputs.velocity_desired_m_s,
+                plant.pressure_a_pa, plant.pressure_b_pa, plant.pressure_s_pa,
+                plant.pressure_t_pa, flows, tuple(plant.valves.effective_ma),
+                outputs.currents_ma(), plant.load_force_n, outputs.metering, outputs.state,
+                outputs.fault_flags, energy.cps_j, energy.apv_j, energy.reg_j,
+            ))
+        self.outputs = outputs
+        self.cycle = k + 1
+        return outputs
+
+    def check_counters(self) -> None:
+        """Counters of the controller's port, the plant node and the bus faults never go down."""
+        k = self.cycle
+        checker = self.checker
+        checker.check_counters(k, "controller_rx", self.in_port.counters.as_dict())
+        checker.check_counters(k, "plant_rx", dataclasses.asdict(self.machine.node.counters))
+        checker.check_counters(k, "bus_faults", dataclasses.asdict(self.bus_faults.counters))
+
+    def close(self) -> None:
+        """Shut both virtual-bus endpoints down (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._ctrl_bus.shutdown()
+            self._machine_bus.shutdown()
+
+    def summary_extras(self) -> dict[str, Any]:
+        """Faults injected and what they did, invariants by rule, bus-error handling."""
+        return {
+            "faults_injected": self.plan.describe(),
+            "bus_faults": dataclasses.asdict(self.bus_faults.counters),
+            "bus_errors": self.bus_errors,
+            "bus_down_cycles": self.bus_down_cycles,
+            "invariant_by_rule": dict(self.checker.by_rule),
+            "events_dropped": self.events_dropped,
+        }
 
 
 def run_lockstep(
     scenario: Scenario,
     cfg: CpsConfig,
     *,
+    faults: Sequence[str | FaultSpec] = (),
     record_frames: bool = True,
     progress: Callable[[float], None] | None = None,
     clock: Callable[[], float] = time.perf_counter,
 ) -> SimulationResult:
-    """Run ``scenario`` under ``cfg`` to its end; deterministic apart from ``wall_time_s``."""
+    """Run ``scenario`` under ``cfg`` to its end with ``faults`` injected (plus the scenario
+    file's own); deterministic apart from ``wall_time_s``. Raises ScenarioError for a bad spec."""
     wall_start = clock()
-    contract = Contract.from_config(cfg)
-    characteristic = characteristic_from_config(cfg)
-    controller = Controller(cfg, characteristic)
-    machine = build_machine(scenario, cfg, contract, characteristic)
-    in_port = InputPort(contract, cfg)
-    out_port = OutputPort(contract)
-    checker = InvariantChecker(cfg)
-    channel = f"cps-lockstep-{next(_channel_numbers)}"
-    ctrl_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    machine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-
-    period_s = cfg.cycle.period_s
-    period_ns = cfg.cycle.period_ns
-    status_ns = round(cfg.can.status_period_ms * 1e6)
-    n_cycles = max(1, round(scenario.duration_s / period_s))
-    rows: list[tuple[Any, ...]] = []
-    frames: list[can.Message] = []
-    events: list[Event] = []
-    state = controller.initial_state()
-    plant = machine.plant
-    node = machine.node
-    operator = machine.operator
-    energy = machine.energy
-    velocity_at = machine.velocity_desired_at
-    states_seq: list[str] = [ControlState.O.name]
-    transitions: list[dict[str, Any]] = []
-    fault_union = 0
-    last_state = ControlState.O
-    rec = frames.append if record_frames else None
+    run = Lockstep(scenario, cfg, faults=faults, record_frames=record_frames)
     try:
-        for k in range(n_cycles):
-            t = k * period_ns * 1e-9
-            for sent in node.sense(t) + operator.frames(t, plant.position_m):
-                machine_bus.send(sent)
-                if rec is not None:
-                    rec(sent)
-            while (received := ctrl_bus.recv(0)) is not None:
-                in_port.feed(received, t)
-            inputs = in_port.snapshot(k, t)
-            state, outputs, step_events = controller.step(state, inputs)
-            currents = out_port.currents_frame(outputs, t)
-            ctrl_bus.send(currents)
-            if rec is not None:
-                rec(currents)
-            if status_due(k, period_ns, status_ns):
-                status = out_port.status_frame(outputs, 0, t)
-                ctrl_bus.send(status)
-                if rec is not None:
-                    rec(status)
-            while (received := machine_bus.recv(0)) is not None:
-                node.on_frame(received, t)
-            node.advance(t)
-            flows = plant.mean_flows_m3_s
-            effective = tuple(plant.valves.effective_ma)
-            checker.check(k, inputs, outputs)
-            if step_events:
-                events.extend(step_events)
-            if outputs.state is not last_state:
-                transitions.append(
-                    {"t_s": round(t, 6), "from": last_state.name, "to": outputs.state.name}
-                )
-                states_seq.append(outputs.state.name)
-                last_state = outputs.state
-            fault_union |= outputs.fault_flags
-            energy.add(period_s, outputs.state.name, plant.pressure_s_pa, flows[0], flows[2],
-                       plant.velocity_m_s, plant.load_force_n)
-            rows.append((
-                t, plant.position_m, plant.velocity_m_s, outputs.velocity_desired_m_s,
-                plant.pressure_a_pa, plant.pressure_b_pa, plant.pressure_s_pa, plant.pressure_t_pa,
-                flows, effective, outputs.currents_ma(), plant.load_force_n, outputs.metering,
-                outputs.state, outputs.fault_flags, energy.cps_j, energy.apv_j, energy.reg_j,
-            ))
+        for k in range(run.n_cycles):
+            run.step()
             if progress is not None and k % 256 == 0:
-                progress(t)
+                progress(k * run.period_s)
+        run.check_counters()
     finally:
-        ctrl_bus.shutdown()
-        machine_bus.shutdown()
+        run.close()
     wall_time_s = clock() - wall_start
-    series = _series(rows, cfg, characteristic, velocity_at)
-    summary = _summary(scenario, cfg, series, n_cycles * period_s, wall_time_s, states_seq,
-                       transitions, fault_union, machine, in_port, checker)
-    return SimulationResult(scenario, cfg, series, frames, summary, events)
+    machine = run.machine
+    assert run.rows is not None
+    series = _series(run.rows, cfg, run.characteristic, machine.velocity_desired_at)
+    checker = run.checker
+    fault_union = run.fault_union
+    summary = _summary(scenario, cfg, series, run.n_cycles * run.period_s, wall_time_s,
+                       run.states_seq, run.transitions, fault_union, machine, run.in_port,
+                       checker)
+    summary["transition_count"] = run.transition_count
+    if checker.violation_count:
+        summary["faults"].append(INVARIANT_FLAG)
+    summary.update(run.summary_extras())
+    events = [*run.events, *checker.events]
+    return SimulationResult(scenario, cfg, series, run.frames or [], summary, events)
 
 
 def _series(

@@ -1,6 +1,7 @@
 """``cps-controller simulate SCENARIO``: controller + simulated excavator in lockstep.
 
 Writes DIR/traffic.blf (every frame, simulated time), series.csv, summary.json and figure.png.
+``--inject SPEC`` (repeatable) adds faults to the scenario file's own ``faults`` list.
 Exit 0, or 1 when a safety invariant was violated during the run.
 """
 
@@ -12,6 +13,7 @@ from typing import Any
 
 import structlog
 
+from cps_controller.faults.spec import __doc__ as _GRAMMAR_DOC
 from cps_controller.progress import ProgressBar
 from cps_controller.sim import load_run, run_lockstep, write_outputs
 
@@ -25,8 +27,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description=(
             "Deterministic lockstep run of SCENARIO (a name from config/scenarios/ or a path). "
             "--set key=value overrides the parameter file by dotted path; prefix scenario. "
-            "to override the scenario file (e.g. scenario.duration_s=3)."
+            "to override the scenario file (e.g. scenario.duration_s=3). "
+            "--inject SPEC injects a fault (repeatable; scenario files list them as "
+            'faults = ["SPEC", ...]). Exit 1 if a safety invariant was violated.'
         ),
+        epilog=_fault_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("scenario", help="scenario name (compressive, tensile, ...) or file")
     parser.add_argument("--config", type=Path, default=None,
@@ -36,7 +42,16 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--out", type=Path, default=None,
                         help="output folder (default runs/SCENARIO)")
     parser.add_argument("--no-figure", action="store_true", help="skip figure.png")
+    parser.add_argument("--inject", dest="inject", action="append", default=[], metavar="SPEC",
+                        help="inject a fault, e.g. chamber_a:stuck@2.0 (repeatable; see below)")
     parser.set_defaults(func=run)
+
+
+def _fault_help() -> str:
+    """The fault grammar, from the spec module's docstring (one source of truth)."""
+    text = _GRAMMAR_DOC or ""
+    body = text.split("::", 1)[-1].split("Parsing is set-up work", 1)[0]
+    return "fault specs (--inject SPEC):" + body.rstrip() + "\n"
 
 
 def _sequence(states: list[str], shown: int = 16) -> str:
@@ -62,6 +77,8 @@ def summary_table(summary: dict[str, Any]) -> str:
                                           f"{summary['energy_apv_J'] / 1e3:.2f} / "
                                           f"{summary['energy_reg_J'] / 1e3:.2f} kJ"),
         ("faults", ", ".join(summary["faults"]) or "none"),
+        ("faults injected", ", ".join(f["spec"] for f in summary.get("faults_injected", []))
+         or "none"),
         ("invariant violations", str(summary["invariant_violations"])),
     ]
     width = max(len(name) for name, _ in rows)
@@ -72,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     scenario, cfg = load_run(args.scenario, args.overrides, args.config)
     out_dir = args.out if args.out is not None else Path("runs") / scenario.name
     bar = ProgressBar(scenario.duration_s, f"simulate {scenario.name}")
-    result = run_lockstep(scenario, cfg, progress=bar.update)
+    result = run_lockstep(scenario, cfg, faults=list(args.inject), progress=bar.update)
     bar.close()
     written = write_outputs(result, out_dir, figure=not args.no_figure)
     print(summary_table(result.summary))

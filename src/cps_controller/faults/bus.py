@@ -51,13 +51,30 @@ class BusFaults:
             codec = contract.message(group)
             self._group_of[int(codec.frame_id)] = group
             self._id_state[group] = int(codec.id_state)
-        self._drops = [s for s in specs if s.family == DROP]
-        self._e2e = [s for s in specs if s.family == E2E]
-        self._send_errors = [s for s in specs if s.family == SEND_ERROR]
-        self._fired: set[int] = set()  # one-shot faults already used (by index in _e2e)
+        # Faults wait in ``_pending`` (by start) until :meth:`advance` makes them live, and
+        # leave when over: the per-frame work is proportional to the faults acting now.
+        self._pending = sorted((s for s in specs if s.family in (DROP, E2E, SEND_ERROR)),
+                               key=lambda s: s.start_s, reverse=True)
+        self._drops: list[FaultSpec] = []
+        self._e2e: list[FaultSpec] = []
+        self._send_errors: list[FaultSpec] = []
+        self._fired: set[int] = set()  # one-shot faults already used (by id)
         self._last_counter: dict[str, int] = {}
         self.counters = BusFaultCounters()
-        self.enabled = bool(self._drops or self._e2e or self._send_errors)
+        self.enabled = bool(self._pending)
+        self.advance(0.0)
+
+    def advance(self, time_s: float) -> None:
+        """Start the faults due by ``time_s`` (s) and retire those over; once per cycle."""
+        pending = self._pending
+        while pending and pending[-1].start_s <= time_s + _EPS_S:
+            spec = pending.pop()
+            {DROP: self._drops, E2E: self._e2e, SEND_ERROR: self._send_errors}[
+                spec.family].append(spec)
+        for live in (self._drops, self._e2e, self._send_errors):
+            if live:
+                live[:] = [s for s in live if (id(s) not in self._fired if s.one_shot
+                                               else s.end_s > time_s - _EPS_S)]
 
     def group_of(self, msg: can.Message) -> str | None:
         """The contract group of a standard frame, None for anything else."""
@@ -87,13 +104,13 @@ class BusFaults:
         word = int.from_bytes(msg.data, "little")
         original = word
         counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
-        for index, spec in enumerate(self._e2e):
+        for spec in self._e2e:
             if spec.target != group:
                 continue
             if spec.one_shot:
-                if index in self._fired or time_s < spec.start_s - _EPS_S:
+                if id(spec) in self._fired or time_s < spec.start_s - _EPS_S:
                     continue
-                self._fired.add(index)
+                self._fired.add(id(spec))
             elif not spec.active(time_s):
                 continue
             if spec.mode == "skip":

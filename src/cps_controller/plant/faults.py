@@ -125,13 +125,29 @@ class PlantFaults:
     valves: Sequence[ValveStuck] = ()
     supply: Sequence[SupplyCollapse] = ()
     max_current_ma: float = 0.0
+    _all_sensors: list[SensorFault] = field(default_factory=list, repr=False)
+    _live_sensors: list[SensorFault] = field(default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        self._all_sensors = sorted(self.sensors, key=lambda f: f.start_s, reverse=True)
+        self._live_sensors: list[SensorFault] = []
 
     def __bool__(self) -> bool:
         return bool(self.sensors or self.valves or self.supply)
 
+    def advance(self, time_s: float) -> None:
+        """Start the sensor faults due by ``time_s`` and retire those over (once per cycle),
+        so the per-frame work is proportional to the faults acting now."""
+        pending = self._all_sensors
+        live = self._live_sensors
+        while pending and pending[-1].start_s <= time_s + _EPS_S:
+            live.append(pending.pop())
+        if live and any(f.end_s <= time_s - _EPS_S for f in live):
+            live[:] = [f for f in live if f.end_s > time_s - _EPS_S]
+
     def apply_sensors(self, group: str, values: dict[str, float], time_s: float) -> None:
         """Corrupt one sensor frame's readings (``group`` chamber or supply) in place."""
-        for fault in self.sensors:
+        for fault in self._live_sensors:
             if fault.group == group:
                 fault.apply(values, time_s)
 

@@ -147,6 +147,8 @@ class PlantNode:
     def sense(self, time_s: float) -> list[can.Message]:
         """Frames measured at ``time_s``: chamber and position every call, supply every 10 ms."""
         p = self.plant
+        if self.faults is not None:
+            self.faults.advance(time_s)
         frames = [
             self._chamber.frame(self._chamber_values(time_s), time_s),
             self._position.frame(

@@ -155,6 +155,9 @@ class Scenario(_Model):
     trajectory: Trajectory
     load: LoadProfile = Field(default_factory=LoadProfile)
     events: list[Event] = Field(default_factory=list)
+    faults: list[str] = Field(
+        default_factory=list, description="fault specs, grammar of cps_controller.faults.spec"
+    )
     overrides: list[str] = Field(default_factory=list)
     source_path: Path = Field(default=Path("."), exclude=True, description="set by the loader")
 

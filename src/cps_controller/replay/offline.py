@@ -12,6 +12,9 @@ controller's own output groups (found in the log) are never fed back, they are d
 ``--compare``; everything else is counted by kind (error, remote, FD, extended, unknown ID).
 No exception escapes a cycle: faults are flags and counters. Reading errors end the replay with
 :class:`~cps_controller.replay.sources.LogReadError` after the output so far was written.
+Every re-run cycle passes the safety invariant checker (:mod:`cps_controller.invariants`, built
+from the controller's ``cfg``); violations are counted in the result and, with
+``strict_invariants``, raise :class:`~cps_controller.errors.InvariantViolation` after the run.
 """
 
 from __future__ import annotations
@@ -24,7 +27,10 @@ from typing import Any, Final, Protocol
 
 import can
 
+from cps_controller.config import CpsConfig
 from cps_controller.core.types import Inputs, Outputs
+from cps_controller.errors import InvariantViolation
+from cps_controller.invariants import InvariantChecker
 from cps_controller.replay.compare import Comparator, CompareResult
 from cps_controller.schedule import status_due
 
@@ -103,6 +109,8 @@ class OfflineResult:
     warnings: list[str] = field(default_factory=list)
     compare: CompareResult | None = None
     wall_time_s: float = 0.0
+    invariant_violations: int = 0
+    invariant_examples: list[dict[str, object]] = field(default_factory=list)
 
     @property
     def span_s(self) -> float:
@@ -151,8 +159,17 @@ class OfflineReplay:
     def __init__(self, parts: ReplayParts, *, compare: bool = False,
                  max_gap_s: float = DEFAULT_MAX_GAP_S,
                  progress: Callable[[float], None] | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 strict_invariants: bool = False) -> None:
         self.parts = parts
+        self.strict_invariants = strict_invariants
+        cfg = getattr(parts.controller, "cfg", None)
+        self.checker: InvariantChecker | None = None
+        if isinstance(cfg, CpsConfig):
+            outputs = {frame_id: group for frame_id, (group, _name) in parts.ids.items()
+                       if group in OUTPUT_GROUPS}
+            status_ids = [i for i, g in outputs.items() if g == "status"]
+            self.checker = InvariantChecker(cfg, outputs, status_ids[0] if status_ids else None)
         self.compare = compare
         self.max_gap_s = max_gap_s
         self._progress = progress
@@ -207,6 +224,17 @@ class OfflineReplay:
             if self._comparator is not None:
                 result.compare = self._comparator.result()
             result.wall_time_s = self._clock() - start_wall
+            checker = self.checker
+            if checker is not None and checker.violation_count:
+                result.invariant_violations = checker.violation_count
+                result.invariant_examples = list(checker.examples)
+                result.warnings.append(
+                    f"{checker.violation_count} safety invariant violations "
+                    f"({', '.join(sorted(checker.by_rule))}); first: {checker.examples[0]}")
+        if self.strict_invariants and result.invariant_violations:
+            raise InvariantViolation(
+                f"replay: {result.invariant_violations} safety invariant violations; "
+                f"first: {result.invariant_examples[0]}")
         return result
 
     _comparator: Comparator | None = None
@@ -252,6 +280,7 @@ class OfflineReplay:
         first_frame_s: float | None = None
         last_frame_s = origin
         n_read = 0
+        checker = self.checker
 
         def run_cycle() -> None:
             nonlocal state, last_state, faults_seen
@@ -261,6 +290,9 @@ class OfflineReplay:
             outputs = step_result.outputs
             frame = out_port.currents_frame(outputs, t_k)
             write(frame)
+            if checker is not None:
+                checker.check(k, inputs, outputs)
+                checker.check_frame(k, frame)
             if recorded_status_seen:
                 # Follow the recording's status grid, whatever rule produced it.
                 send_status = k in recorded_status_cycles
@@ -268,7 +300,10 @@ class OfflineReplay:
             else:
                 send_status = status_due(k, period_ns, status_period_ns)
             if send_status:
-                write(out_port.status_frame(outputs, overruns, t_k))
+                status = out_port.status_frame(outputs, overruns, t_k)
+                write(status)
+                if checker is not None:
+                    checker.check_frame(k, status)
             faults_seen |= outputs.fault_flags
             if outputs.state != last_state:
                 last_state = outputs.state
@@ -306,6 +341,8 @@ class OfflineReplay:
                             f"{skip_to - k - 1} cycles")
                         k = skip_to
                         t_k = origin + k * period_s
+                        if checker is not None:
+                            checker.resync()
                         deadline = t_k + tolerance
                     while t > deadline:
                         run_cycle()

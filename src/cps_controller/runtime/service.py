@@ -227,6 +227,7 @@ class ControllerService(Generic[StateT]):
         self._next_watchdog_ns = 0
         self._last_bus_error = ""
         self._last_cycle_error = ""
+        self._shutdown_result: bool | None = None
         executor.on_interval = self._on_interval
 
     # --- life cycle -----------------------------------------------------------------------
@@ -258,7 +259,10 @@ class ControllerService(Generic[StateT]):
         """Send all-zero currents and a final status, then close the bus.
 
         Returns True if both frames went out. A bus that is down is re-opened once for this.
+        Idempotent: a second call does nothing and returns the first call's result.
         """
+        if self._shutdown_result is not None:
+            return self._shutdown_result
         if self.notifier is not None:
             self.notifier.notify("STOPPING=1")
         if self.bus is None:
@@ -280,6 +284,7 @@ class ControllerService(Generic[StateT]):
         self._close_bus()
         if self.notifier is not None:
             self.notifier.close()
+        self._shutdown_result = sent
         return sent
 
     # --- the cycle ------------------------------------------------------------------------

@@ -1,0 +1,346 @@
+"""Each injected fault and the reaction the controller owes it, with its latency in cycles.
+
+The base run extends at 150 mm/s under a 20 kN compressive load (the joystick_loss scenario
+without its own loss event), 2.2 s long; faults start at T = 1.5 s, in steady motion. Latencies
+are derived from the configuration (timeouts, period), never from a recorded figure.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import can
+import pytest
+
+from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.core.types import ControlState, FaultFlag
+from cps_controller.sim import SimulationResult, load_run, run_lockstep
+
+T_FAULT_S = 1.5
+BASE = ("scenario.duration_s=2.2", "scenario.events=[]")
+MEASURED = ('supply.source="measured"',)
+S = ControlState
+
+
+@cache
+def run(spec: str, *overrides: str) -> SimulationResult:
+    scenario, cfg = load_run("joystick_loss", [*BASE, *overrides])
+    return run_lockstep(scenario, cfg, faults=[spec] if spec else [])
+
+
+def period_s(result: SimulationResult) -> float:
+    return result.cfg.cycle.period_s
+
+
+def index_at(result: SimulationResult, time_s: float) -> int:
+    """The first cycle at or after ``time_s``."""
+    return math.ceil(time_s / period_s(result) - 1e-6)
+
+
+def first_cycle(result: SimulationResult, predicate: object, start_s: float = T_FAULT_S) -> int:
+    """The first cycle at or after ``start_s`` for which ``predicate(cycle)`` holds (-1: none)."""
+    assert callable(predicate)
+    for k in range(index_at(result, start_s), len(result.series["t_s"])):
+        if predicate(k):
+            return k
+    return -1
+
+
+def has_flag(result: SimulationResult, flag: FaultFlag) -> object:
+    flags = result.series["fault_flags"]
+    return lambda k: int(flags[k]) & flag
+
+
+def in_state(result: SimulationResult, *states: ControlState) -> object:
+    values = result.series["state"]
+    return lambda k: int(values[k]) in {int(s) for s in states}
+
+
+def all_closed(result: SimulationResult) -> object:
+    cols = [result.series[c] for c in ("i_pa_ma", "i_at_ma", "i_pb_ma", "i_bt_ma")]
+    return lambda k: all(col[k] == 0.0 for col in cols)
+
+
+def group_frames(result: SimulationResult, group: str) -> list[can.Message]:
+    frame_id = Contract.from_config(result.cfg).message(group).frame_id
+    return [m for m in result.frames if m.arbitration_id == frame_id]
+
+
+def last_frame_before(result: SimulationResult, group: str, time_s: float) -> float:
+    return max(m.timestamp for m in group_frames(result, group) if m.timestamp < time_s - 1e-9)
+
+
+def cycles(result: SimulationResult, seconds: float) -> int:
+    return math.ceil(seconds / period_s(result) - 1e-6)
+
+
+def assert_safe(result: SimulationResult) -> None:
+    assert result.summary["invariant_violations"] == 0, result.summary["invariant_examples"]
+
+
+def test_the_base_run_moves_in_a_table_1_state_without_faults() -> None:
+    """Without injection the base run is in steady motion, fault-free, at T."""
+    result = run("")
+    k = index_at(result, T_FAULT_S)
+    assert int(result.series["state"][k]) in (S.I_R, S.I_F)
+    assert result.summary["faults"] == [] or set(result.summary["faults"]) <= {"CROSSOVER"}
+    assert_safe(result)
+
+
+def test_joystick_frames_lost_close_all_valves_within_timeout_plus_one_cycle() -> None:
+    """joystick_loss (frames stop): O and all four currents 0 mA no later than the joystick
+    timeout plus one cycle after the last joystick frame, and they stay closed."""
+    result = run(f"joystick_loss@{T_FAULT_S}")
+    last_s = last_frame_before(result, "joystick", math.inf)
+    deadline = index_at(result, last_s + result.cfg.timeouts.joystick_s) + 1
+    closed = first_cycle(result, all_closed(result), last_s)
+    assert 0 <= closed <= deadline
+    assert all(all_closed(result)(k) for k in range(closed, len(result.series["t_s"])))  # type: ignore[operator]
+    assert int(result.series["state"][closed]) == S.O
+    assert first_cycle(result, has_flag(result, FaultFlag.JOYSTICK_STALE), last_s) <= deadline
+    assert_safe(result)
+
+
+def test_joystick_released_closes_all_valves_within_one_joystick_period() -> None:
+    """joystick_loss=release (Enable = 0): O, all valves 0 mA, within one joystick period plus
+    one cycle of T."""
+    result = run(f"joystick_loss=release@{T_FAULT_S}")
+    closed = first_cycle(result, all_closed(result))
+    assert 0 <= closed <= index_at(result, T_FAULT_S + 0.010) + 1
+    assert int(result.series["state"][closed]) == S.O
+    assert_safe(result)
+
+
+def test_a_joystick_dropout_stops_the_drive_until_frames_return() -> None:
+    """drop:joystick for 100 ms: stale -> O within timeout + 1 cycle of the last frame, and the
+    drive moves again once fresh frames arrive (auto exit, enable still held)."""
+    result = run(f"drop:joystick@{T_FAULT_S}+0.1")
+    last_s = last_frame_before(result, "joystick", T_FAULT_S + 0.05)
+    closed = first_cycle(result, all_closed(result), last_s)
+    assert 0 <= closed <= index_at(result, last_s + result.cfg.timeouts.joystick_s) + 1
+    moving = first_cycle(result, in_state(result, S.I_R, S.I_F, S.IV), T_FAULT_S + 0.1)
+    assert moving >= 0
+    assert_safe(result)
+
+
+@pytest.mark.parametrize("spec", ["chamber_a:status_error", "chamber_a:out_of_range",
+                                  "chamber_b:not_available", "chamber_b:out_of_range=499"])
+def test_an_implausible_chamber_reading_enters_fallback_in_the_cycle_it_arrives(spec: str) -> None:
+    """Chamber sensor status error / out of range / not available: SENSOR_x flag and FALLBACK
+    in the very cycle the first faulty frame is received (latency 0 cycles)."""
+    result = run(f"{spec}@{T_FAULT_S}")
+    k0 = index_at(result, T_FAULT_S)
+    bit = FaultFlag.SENSOR_B if "chamber_b" in spec else FaultFlag.SENSOR_A
+    assert first_cycle(result, has_flag(result, bit)) == k0
+    assert first_cycle(result, in_state(result, S.FALLBACK)) == k0
+    assert_safe(result)
+
+
+def test_fallback_limits_the_speed_to_its_configured_maximum() -> None:
+    """In FALLBACK the piston settles at or below faults.fallback_max_velocity (+5 %)."""
+    result = run(f"chamber_a:status_error@{T_FAULT_S}")
+    limit_mm_s = result.cfg.faults.fallback_max_velocity_mm_s
+    settled = index_at(result, T_FAULT_S + 0.3)
+    assert max(result.series["v_mm_s"][settled:]) <= 1.05 * limit_mm_s
+    assert result.series["v_mm_s"][-1] > 0.0  # still extending, not stopped
+
+
+def decoded_chamber(result: SimulationResult) -> list[tuple[float, float]]:
+    """(time, p_A in bar) of every chamber frame that arrived intact."""
+    receiver = Contract.from_config(result.cfg).receiver("chamber")
+    out = []
+    for msg in group_frames(result, "chamber"):
+        accepted = receiver.accept(msg, msg.timestamp)
+        if isinstance(accepted, Accepted):
+            out.append((msg.timestamp, accepted.values["pressure_a"]))
+    return out
+
+
+def test_spikes_beyond_plausibility_raise_sensor_a_in_the_same_cycle() -> None:
+    """spikes=300bar on p_A: every cycle whose received reading is above p_S + margin carries
+    SENSOR_A, and the drive is in FALLBACK then."""
+    result = run(f"chamber_a:spikes=300bar@{T_FAULT_S}")
+    cfg = result.cfg
+    limit_bar = cfg.supply.supply_pressure_bar + cfg.faults.above_supply_margin_bar
+    flags = result.series["fault_flags"]
+    spikes = [(t, p) for t, p in decoded_chamber(result) if t >= T_FAULT_S - 1e-9 and p > limit_bar]
+    assert spikes
+    for t, _p in spikes:
+        k = index_at(result, t)
+        assert int(flags[k]) & FaultFlag.SENSOR_A
+        assert int(result.series["state"][k]) == S.FALLBACK
+    assert_safe(result)
+
+
+def test_a_drift_below_the_plausible_minimum_is_caught_in_the_cycle_it_crosses() -> None:
+    """drift=-300bar/s with faults.pressure_min_bar = 5: FALLBACK in the first cycle whose
+    received p_A is below 5 bar (the DBC clamps negative readings to 0, so a minimum of 0
+    would never fire: see RELIABILITY.md)."""
+    result = run(f"chamber_a:drift=-300bar/s@{T_FAULT_S}", "faults.pressure_min_bar=5")
+    low = [t for t, p in decoded_chamber(result) if t >= T_FAULT_S and p < 5.0]
+    assert low
+    k = index_at(result, low[0])
+    assert int(result.series["state"][k]) == S.FALLBACK
+    assert first_cycle(result, in_state(result, S.FALLBACK)) == k
+    assert_safe(result)
+
+
+def test_a_drift_to_zero_goes_unnoticed_with_the_default_minimum_of_0_bar() -> None:
+    """With pressure_min_bar = 0 (default) the same drift never raises SENSOR_A: the reading
+    is clamped to 0 bar by the sender and 0 is 'plausible' (open item)."""
+    result = run(f"chamber_a:drift=-300bar/s@{T_FAULT_S}")
+    assert [t for t, p in decoded_chamber(result) if p == 0.0]  # the reading did reach 0 bar
+    assert first_cycle(result, has_flag(result, FaultFlag.SENSOR_A)) == -1
+    assert_safe(result)
+
+
+def test_a_stuck_chamber_reading_in_steady_motion_is_not_detected() -> None:
+    """chamber_a:stuck: the frozen reading stays plausible and no flag is raised (open item:
+    the core has no frozen-signal detector); the invariants still hold."""
+    result = run(f"chamber_a:stuck@{T_FAULT_S}")
+    assert first_cycle(result, has_flag(result, FaultFlag.SENSOR_A)) == -1
+    assert_safe(result)
+
+
+def test_a_chamber_dropout_enters_fallback_within_its_timeout_plus_one_cycle() -> None:
+    """drop:chamber for 50 ms: CHAMBER_STALE and FALLBACK no later than the chamber timeout
+    plus one cycle after the last frame; once frames return the drive leaves FALLBACK."""
+    result = run(f"drop:chamber@{T_FAULT_S}+0.05")
+    last_s = last_frame_before(result, "chamber", T_FAULT_S + 0.01)
+    deadline = index_at(result, last_s + result.cfg.timeouts.chamber_pressures_s) + 1
+    stale = first_cycle(result, has_flag(result, FaultFlag.CHAMBER_STALE))
+    assert 0 <= stale <= deadline
+    assert int(result.series["state"][stale]) == S.FALLBACK
+    assert first_cycle(result, lambda k: not in_state(result, S.FALLBACK)(k),  # type: ignore[operator]
+                       T_FAULT_S + 0.05) >= 0
+    assert_safe(result)
+
+
+def test_a_chamber_frame_with_a_bad_crc_is_rejected_and_flagged_in_its_cycle() -> None:
+    """e2e:chamber:bad_crc: counted as bad_crc, CHAMBER_E2E and FALLBACK in that cycle."""
+    result = run(f"e2e:chamber:bad_crc@{T_FAULT_S}")
+    assert result.summary["controller_rx"]["bad_crc"] == 1
+    k0 = index_at(result, T_FAULT_S)
+    assert first_cycle(result, has_flag(result, FaultFlag.CHAMBER_E2E)) == k0
+    assert int(result.series["state"][k0]) == S.FALLBACK
+    assert_safe(result)
+
+
+def test_a_joystick_counter_jump_is_flagged_once_and_does_not_stop_the_drive() -> None:
+    """e2e:joystick:skip=5: one counter_jump rejection, JOYSTICK_E2E for that cycle, and the
+    drive keeps moving (the next frames step by one again)."""
+    result = run(f"e2e:joystick:skip=5@{T_FAULT_S}")
+    assert result.summary["controller_rx"]["counter_jump"] == 1
+    flagged = [k for k in range(len(result.series["t_s"]))
+               if has_flag(result, FaultFlag.JOYSTICK_E2E)(k)]  # type: ignore[operator]
+    assert len(flagged) == 1
+    assert first_cycle(result, all_closed(result)) == -1
+    assert_safe(result)
+
+
+def test_a_joystick_frame_with_a_bad_crc_does_not_stop_the_drive() -> None:
+    """e2e:joystick:bad_crc: counted, flagged, the last accepted command is kept (no O)."""
+    result = run(f"e2e:joystick:bad_crc@{T_FAULT_S}")
+    assert result.summary["controller_rx"]["bad_crc"] == 1
+    assert first_cycle(result, has_flag(result, FaultFlag.JOYSTICK_E2E)) >= 0
+    assert first_cycle(result, in_state(result, S.O)) == -1
+
+
+def test_a_repeated_currents_counter_is_rejected_by_the_valve_drivers() -> None:
+    """e2e:currents:repeat: the drivers reject that frame (repeated_counter) and hold the
+    previous command; the drive does not time out."""
+    result = run(f"e2e:currents:repeat@{T_FAULT_S}")
+    plant_rx = result.summary["plant_rx"]
+    assert plant_rx["rejected_by_reason"] == {"repeated_counter": 1}
+    assert plant_rx["driver_timeout_cycles"] == 0
+
+
+def test_corrupted_currents_frames_let_the_drivers_close_after_their_timeout() -> None:
+    """e2e:currents:bad_crc for 60 ms: every frame rejected; the drivers de-energise after
+    plant.driver_timeout_ms and stay off for the rest of the window."""
+    window_s = 0.06
+    result = run(f"e2e:currents:bad_crc@{T_FAULT_S}+{window_s}")
+    assert result.cfg.plant is not None
+    timeout_s = result.cfg.plant.driver_timeout_ms * 1e-3
+    plant_rx = result.summary["plant_rx"]
+    assert plant_rx["rejected_by_reason"]["bad_crc"] == cycles(result, window_s)
+    assert plant_rx["driver_timeout_cycles"] >= cycles(result, window_s - timeout_s) - 1
+
+
+def test_a_failed_send_goes_safe_from_the_next_cycle_until_the_bus_is_reopened() -> None:
+    """send_error:currents: BUS_ERROR and SAFE (all valves 0 mA) from the cycle after the
+    failed send for bus.reopen_delay_ms; the valve drivers close after their own timeout."""
+    result = run(f"send_error:currents@{T_FAULT_S}+0.005")
+    k0 = index_at(result, T_FAULT_S)
+    down = cycles(result, result.cfg.bus.reopen_delay_ms * 1e-3) - 1  # cycles before reopen
+    assert result.summary["bus_errors"] == 1
+    assert result.summary["bus_down_cycles"] == down
+    for k in range(k0 + 1, k0 + 1 + down):
+        assert int(result.series["fault_flags"][k]) & FaultFlag.BUS_ERROR
+        assert int(result.series["state"][k]) == S.SAFE
+        assert all_closed(result)(k)  # type: ignore[operator]
+    assert not int(result.series["fault_flags"][k0 + 1 + down]) & FaultFlag.BUS_ERROR
+    assert result.summary["plant_rx"]["driver_timeout_cycles"] > 0
+    assert_safe(result)
+
+
+def test_a_supply_status_error_falls_back_to_the_configured_supply_in_its_cycle() -> None:
+    """supply:status_error with a measured supply: SUPPLY_FAULT in the cycle of the first
+    faulty supply frame; the drive carries on with the configured p_S / p_T."""
+    result = run(f"supply:status_error@{T_FAULT_S}", *MEASURED)
+    first_frame = min(m.timestamp for m in group_frames(result, "supply")
+                      if m.timestamp >= T_FAULT_S - 1e-9)
+    assert first_cycle(result, has_flag(result, FaultFlag.SUPPLY_FAULT)) == index_at(
+        result, first_frame)
+    assert first_cycle(result, in_state(result, S.O, S.SAFE, S.FALLBACK)) == -1
+    assert_safe(result)
+
+
+def test_a_supply_status_error_is_ignored_with_a_fixed_supply() -> None:
+    """With supply.source = fixed the supply frame is not read: no SUPPLY_FAULT."""
+    result = run(f"supply:status_error@{T_FAULT_S}")
+    assert first_cycle(result, has_flag(result, FaultFlag.SUPPLY_FAULT)) == -1
+
+
+def test_a_supply_dropout_is_flagged_within_its_timeout_plus_one_cycle() -> None:
+    """drop:supply (measured supply): SUPPLY_FAULT no later than the supply timeout plus one
+    cycle after the last supply frame."""
+    result = run(f"drop:supply@{T_FAULT_S}", *MEASURED)
+    last_s = last_frame_before(result, "supply", T_FAULT_S + 1e-6)
+    deadline = index_at(result, last_s + result.cfg.timeouts.supply_pressures_s) + 1
+    assert 0 <= first_cycle(result, has_flag(result, FaultFlag.SUPPLY_FAULT), last_s) <= deadline
+
+
+def test_a_supply_collapse_under_load_is_reported() -> None:
+    """supply_collapse=60bar under 20 kN (measured supply): p_A above the new p_S + margin is
+    reported (SENSOR_A, FALLBACK) within one supply period plus the supply frame's cycle; later
+    FORCE_OUT_OF_BAND / NO_PRESSURE_DROP report that the load cannot be held (open item: the
+    load then drives oil back into the supply line)."""
+    result = run(f"supply_collapse=60bar@{T_FAULT_S}", *MEASURED)
+    k = first_cycle(result, has_flag(result, FaultFlag.SENSOR_A))
+    assert 0 <= k <= index_at(result, T_FAULT_S + 0.010) + 1
+    union = 0
+    for flags in result.series["fault_flags"]:
+        union |= int(flags)
+    assert union & (FaultFlag.FORCE_OUT_OF_BAND | FaultFlag.NO_PRESSURE_DROP)
+    assert_safe(result)
+
+
+def test_a_poppet_stuck_open_is_not_detected_and_overspeeds() -> None:
+    """valve:PA:stuck_open: the piston runs faster than commanded and no flag names the valve
+    (open item, RELIABILITY.md); the controller's own outputs still keep the invariants."""
+    result = run(f"valve:PA:stuck_open@{T_FAULT_S}")
+    v_d = result.series["v_desired_mm_s"][-1]
+    assert result.series["v_mm_s"][-1] > 1.2 * v_d
+    assert result.summary["faults"] == [] or set(result.summary["faults"]) <= {
+        "CROSSOVER", "METERING_SATURATED", "FORCE_OUT_OF_BAND"}
+    assert_safe(result)
+
+
+def test_a_poppet_stuck_closed_stops_the_drive_and_saturates_the_metering() -> None:
+    """valve:PA:stuck_closed while extending: no inflow, the piston stops; the core sees only
+    its metering valve saturating or the force leaving the band (no valve-specific flag)."""
+    result = run(f"valve:PA:stuck_closed@{T_FAULT_S}")
+    assert abs(result.series["v_mm_s"][-1]) < 0.2 * result.series["v_desired_mm_s"][-1]
+    assert_safe(result)
