@@ -77,7 +77,19 @@ def make_inputs(steps: int, seed: int) -> list[Inputs]:
     return items
 
 
-def run_once(ctrl: Controller, inputs: list[Inputs]) -> list[int]:
+class _EmptyStep:
+    """Baseline: the same timing loop around a step that does nothing (harness overhead)."""
+
+    def initial_state(self) -> object:
+        return None
+
+    def step(self, state: object, item: Inputs) -> Any:
+        return self
+
+    state = None
+
+
+def run_once(ctrl: Any, inputs: list[Inputs]) -> list[int]:
     state = ctrl.initial_state()
     step = ctrl.step
     clock = time.perf_counter_ns
@@ -105,8 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     ctrl = Controller(cfg, characteristic_from_config(cfg))
     inputs = make_inputs(args.steps, args.seed)
     runs = []
+    baseline_medians = []
     states: dict[str, int] = {}
     for _ in range(max(1, args.repeat)):
+        empty = sorted(run_once(_EmptyStep(), inputs))
+        baseline_medians.append(empty[len(empty) // 2] / 1000.0)
         durations = sorted(run_once(ctrl, inputs))
         n = len(durations)
         runs.append({
@@ -129,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": platform.machine(),
         **best,
         "runs": runs,
+        "baseline_empty_step_median_us": statistics.median(baseline_medians),
         "target_median_us": 15.0,
         "target_p99_us": 40.0,
         "states_visited": states,

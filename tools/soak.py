@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python tools/soak.py [--cycles 1000000] [--seed 7] [--fault-every-s 2.0]
-                                   [--no-tracemalloc] [--out soak.json]
+                                   [--trace-cycles 50000] [--out soak.json]
 
 1,000,000 cycles of 1.5 ms are 25 min of simulated time. The operator commands a new velocity
 (-250..250 mm/s, or a pause) every 0.3-3 s with a ramp; the external load changes every
@@ -12,6 +12,12 @@ error, stuck poppet, supply collapse) starts on average every ``--fault-every-s`
 10 ms..0.5 s, so the drive recovers between faults. Checked: zero invariant violations (every
 cycle), memory flat (RSS and tracemalloc growth after warm-up), time and counters without
 overflow or drift. Prints one JSON object (and writes it with --out); exit 1 if a check fails.
+
+Memory is watched three ways: RSS and ``sys.getallocatedblocks()`` (free to read) at ten
+checkpoints over the whole run, compared with the first after warm-up; and tracemalloc over a
+window of ``--trace-cycles`` cycles in the middle of the run (tracemalloc slows this loop about
+thirty-fold, so it cannot watch a million cycles): what the window allocated and still holds
+at its end must stay under a bound.
 Not a test: tests/test_reliability_soak.py runs a short version.
 """
 
@@ -35,9 +41,12 @@ from cps_controller.sim import Lockstep, load_run
 
 MM_S = 1e-3
 KN = 1e3
-#: Growth allowed after warm-up: the run keeps a few capped lists (events, transitions).
+#: Growth allowed after warm-up: the run keeps a few capped lists (events, transitions, the
+#: checker's examples), which may fill up after the warm-up; a leak of one block per cycle
+#: would exceed these within a tenth of a million-cycle run.
 MAX_TRACEMALLOC_GROWTH_BYTES = 4 * 1024 * 1024
 MAX_RSS_GROWTH_BYTES = 16 * 1024 * 1024
+MAX_BLOCK_GROWTH = 50_000
 CHECKPOINTS = 10
 
 
@@ -84,8 +93,9 @@ def random_fault(rng: random.Random, start_s: float) -> str:
                          "valve", "supply"])
     if family == "sensor":
         sensor = rng.choice(["chamber_a", "chamber_b", "supply"])
-        mode = rng.choice(SENSOR_FAULTS).format(rng.uniform(-300, 300) if "drift" in
-                                                SENSOR_FAULTS else rng.uniform(10, 300))
+        pattern = rng.choice(SENSOR_FAULTS)
+        mode = pattern.format(rng.uniform(-300, 300) if pattern.startswith("drift")
+                              else rng.uniform(10, 300))
         return f"{sensor}:{mode}{at}"
     if family == "drop":
         return f"drop:{rng.choice(['joystick', 'chamber', 'supply', 'currents', 'position'])}{at}"
@@ -114,7 +124,7 @@ def rss_bytes() -> int:
     return pages * os.sysconf("SC_PAGE_SIZE")
 
 
-def soak(cycles: int, seed: int, fault_every_s: float, *, use_tracemalloc: bool = True,
+def soak(cycles: int, seed: int, fault_every_s: float, *, trace_cycles: int = 50_000,
          clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:
     """Run the soak and return its report (JSON-ready); ``report["ok"]`` is the verdict."""
     rng = random.Random(seed)
@@ -139,14 +149,25 @@ def soak(cycles: int, seed: int, fault_every_s: float, *, use_tracemalloc: bool 
     operator.velocity_at = velocity  # the scripted operator's command, O(log n) per call
     machine.node.load_at = load
     warmup = max(1, cycles // CHECKPOINTS)
+    trace_cycles = max(0, min(trace_cycles, cycles - warmup - 1))
+    trace_from = max(warmup, cycles // 2 - trace_cycles // 2)
+    trace_to = trace_from + trace_cycles
     memory: list[dict[str, float]] = []
     state_cycles: dict[str, int] = {}
     fault_union = 0
     min_position_mm, max_position_mm = math.inf, -math.inf
     wall_start = clock()
-    traced_start = rss_start = 0
+    rss_start = blocks_start = 0
+    traced_growth = 0
     try:
         for k in range(cycles):
+            if trace_cycles and k == trace_from:
+                gc.collect()
+                tracemalloc.start()
+            elif trace_cycles and k == trace_to:
+                gc.collect()
+                traced_growth = tracemalloc.get_traced_memory()[0]
+                tracemalloc.stop()
             outputs = run.step()
             name = outputs.state.name
             state_cycles[name] = state_cycles.get(name, 0) + 1
@@ -154,35 +175,33 @@ def soak(cycles: int, seed: int, fault_every_s: float, *, use_tracemalloc: bool 
             x_mm = machine.plant.position_m * 1e3
             min_position_mm = min(min_position_mm, x_mm)
             max_position_mm = max(max_position_mm, x_mm)
-            if k + 1 == warmup or (k + 1) % warmup == 0 or k + 1 == cycles:
+            if (k + 1) % warmup == 0 or k + 1 == cycles:
                 gc.collect()
                 if k + 1 == warmup:
-                    if use_tracemalloc:
-                        tracemalloc.start()
                     rss_start = rss_bytes()
-                    traced_start = tracemalloc.get_traced_memory()[0] if use_tracemalloc else 0
+                    blocks_start = sys.getallocatedblocks()
                 memory.append({
                     "cycle": k + 1,
-                    "rss_mib": rss_bytes() / 2**20,
-                    "traced_kib": (tracemalloc.get_traced_memory()[0] / 1024
-                                   if use_tracemalloc and tracemalloc.is_tracing() else 0.0),
-                    "wall_s": clock() - wall_start,
+                    "rss_mib": round(rss_bytes() / 2**20, 3),
+                    "allocated_blocks": sys.getallocatedblocks(),
+                    "wall_s": round(clock() - wall_start, 3),
                 })
         run.check_counters()
     finally:
-        traced_end = tracemalloc.get_traced_memory()[0] if tracemalloc.is_tracing() else 0
         if tracemalloc.is_tracing():
             tracemalloc.stop()
         run.close()
     wall_s = clock() - wall_start
+    gc.collect()
     rss_growth = rss_bytes() - rss_start
-    traced_growth = traced_end - traced_start if use_tracemalloc else 0
+    block_growth = sys.getallocatedblocks() - blocks_start
     t_last = (cycles - 1) * cfg.cycle.period_ns * 1e-9
     rx = run.in_port.counters.as_dict()
     checks = {
         "zero_invariant_violations": run.checker.violation_count == 0,
         "tracemalloc_growth_bounded": traced_growth <= MAX_TRACEMALLOC_GROWTH_BYTES,
         "rss_growth_bounded": rss_growth <= MAX_RSS_GROWTH_BYTES,
+        "allocated_blocks_bounded": block_growth <= MAX_BLOCK_GROWTH,
         "time_grid_exact": abs(t_last - (cycles - 1) * cfg.cycle.period_s) < 1e-9 * max(1, t_last),
         "cycles_complete": run.cycle == cycles,
         "counters_non_negative": all(v >= 0 for v in rx.values()),
@@ -213,8 +232,10 @@ def soak(cycles: int, seed: int, fault_every_s: float, *, use_tracemalloc: bool 
         "cavitation_events": machine.plant.cavitation_events,
         "last_time_s": t_last,
         "memory": memory,
+        "tracemalloc_window_cycles": [trace_from, trace_to],
         "tracemalloc_growth_bytes": traced_growth,
         "rss_growth_bytes": rss_growth,
+        "allocated_block_growth": block_growth,
         "python": sys.version.split()[0],
     }
 
@@ -243,12 +264,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--fault-every-s", type=float, default=2.0,
                         help="mean interval between fault starts (s of simulated time)")
-    parser.add_argument("--no-tracemalloc", action="store_true",
-                        help="skip tracemalloc (faster; RSS is still measured)")
+    parser.add_argument("--trace-cycles", type=int, default=50_000,
+                        help="cycles watched by tracemalloc mid-run (0: none)")
     parser.add_argument("--out", type=Path, help="also write the JSON report here")
     args = parser.parse_args(argv)
-    report = soak(args.cycles, args.seed, args.fault_every_s,
-                  use_tracemalloc=not args.no_tracemalloc)
+    report = soak(args.cycles, args.seed, args.fault_every_s, trace_cycles=args.trace_cycles)
     text = json.dumps(report, indent=2, default=str)
     print(text)
     if args.out is not None:
