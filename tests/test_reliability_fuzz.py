@@ -4,6 +4,7 @@ counted with its reason."""
 
 from __future__ import annotations
 
+import contextlib
 import random
 import tempfile
 from collections.abc import Callable
@@ -142,10 +143,8 @@ def test_config_overrides_of_the_real_file_raise_only_config_error(data: st.Data
     """Any --set override (section.key=value) of the paper config: a config or ConfigError."""
     key = data.draw(st.sampled_from(SECTIONS)) + "." + data.draw(st.sampled_from(KEYS))
     value = data.draw(st.one_of(st.text(max_size=12), toml_values.map(toml_literal)))
-    try:
+    with contextlib.suppress(ConfigError):
         load_config(CONFIG, [f"{key}={value}"])
-    except ConfigError:
-        pass
 
 
 def map_mutations(draw: Callable[..., Any], lines: list[str]) -> str:

@@ -128,7 +128,7 @@ def soak(cycles: int, seed: int, fault_every_s: float, *, trace_cycles: int = 50
          clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:
     """Run the soak and return its report (JSON-ready); ``report["ok"]`` is the verdict."""
     rng = random.Random(seed)
-    probe, cfg = load_run("joystick_loss", ["scenario.events=[]"])
+    _probe, cfg = load_run("joystick_loss", ["scenario.events=[]"])
     duration_s = cycles * cfg.cycle.period_s
     faults: list[str] = []
     t = rng.expovariate(1.0 / fault_every_s)

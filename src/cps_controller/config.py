@@ -239,6 +239,10 @@ class FaultsConfig(_Model):
     fallback_max_velocity_mm_s: float = Field(
         default=100.0, gt=0, le=5000, description="speed limit while in fallback"
     )
+    chamber_e2e_fault_frames: int = Field(
+        default=3, ge=1, le=1000,
+        description="consecutive rejected chamber frames that mark both chamber sensors faulty",
+    )
     pressure_min_bar: float = Field(default=0.0, ge=0, le=500, description="plausible minimum")
     pressure_max_bar: float = Field(default=450.0, gt=0, le=500, description="sensor range top")
     above_supply_margin_bar: float = Field(

@@ -249,7 +249,7 @@ class Lockstep:
         inputs = in_port.snapshot(k, t)
         if bus_down:
             self.bus_down_cycles += 1
-            inputs = dataclasses.replace(inputs, external_faults=_BUS_ERROR)
+            inputs = inputs._replace(external_faults=_BUS_ERROR)
         self.state, outputs, step_events = self.controller.step(self.state, inputs)
         checker = self.checker
         currents = self.out_port.currents_frame(outputs, t)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
+from typing import NamedTuple
 
 
 class ControlState(IntEnum):
@@ -58,10 +59,11 @@ NAN = math.nan
 INF = math.inf
 
 
-@dataclass(frozen=True, slots=True)
-class Inputs:
+class Inputs(NamedTuple):
     """Everything the core may know in one cycle, assembled by the input port.
 
+    Immutable (a NamedTuple: built every cycle, so it must be cheap; ``_replace`` derives a
+    changed copy).
     Ages are seconds since the last frame of that message that passed decoding and the E2E check
     (``inf`` if none ever arrived). ``*_e2e_error`` is true when a frame of that message was
     rejected since the previous cycle. Values are those of the latest accepted frame.
@@ -89,9 +91,8 @@ class Inputs:
     external_faults: int = 0  # FaultFlag bits raised by the shell (OVERRUN, BUS_ERROR): -> SAFE
 
 
-@dataclass(frozen=True, slots=True)
-class Outputs:
-    """The core's command for one cycle.
+class Outputs(NamedTuple):
+    """The core's command for one cycle (immutable; ``_replace`` derives a changed copy).
 
     Currents are mA in [0, I_max]; 0 mA means the seat valve is closed and holds.
     ``metering`` is the metering valve's opening xi in [0, 1] (0 when no valve meters).

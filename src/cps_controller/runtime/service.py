@@ -267,7 +267,7 @@ class ControllerService(Generic[StateT]):
             self.notifier.notify("STOPPING=1")
         if self.bus is None:
             self._try_reopen(force=True)
-        final = dataclasses.replace(SAFE_OUTPUTS, fault_flags=self.outputs.fault_flags)
+        final = SAFE_OUTPUTS._replace(fault_flags=self.outputs.fault_flags)
         time_s = self._time_s(self.clock.now_ns())
         sent = False
         if self.bus is not None:
@@ -319,8 +319,7 @@ class ControllerService(Generic[StateT]):
             if self.bus is None:
                 faults |= FaultFlag.BUS_ERROR
             if faults:
-                inputs = dataclasses.replace(
-                    inputs, external_faults=inputs.external_faults | faults)
+                inputs = inputs._replace(external_faults=inputs.external_faults | faults)
             t2 = clock.now_ns()
             phase_ns[1] = t2 - t1
             # step
@@ -426,7 +425,7 @@ class ControllerService(Generic[StateT]):
         if text != self._last_cycle_error:
             self._last_cycle_error = text
             log.error("cycle_error", slot=tick.slot, error=text, exc_info=err)
-        self.outputs = dataclasses.replace(SAFE_OUTPUTS, fault_flags=self.outputs.fault_flags)
+        self.outputs = SAFE_OUTPUTS._replace(fault_flags=self.outputs.fault_flags)
         # If the encoder itself is broken there is nothing to send.
         with contextlib.suppress(Exception):
             self._send(self.output_port.currents_frame(self.outputs, tick.time_s))
