@@ -63,3 +63,15 @@ def test_dither_removes_the_hysteresis_effect_at_low_speed() -> None:
     dithered = _flow_error_rms(60.0)
     assert undithered > 0.0
     assert dithered < undithered / 3.0
+
+
+def test_end_stops_override_the_hysteresis() -> None:
+    """A command at I_max opens the valve fully and 0 mA closes it, whatever the play's state."""
+    from cps_controller.plant.valves import ValveDynamics
+
+    valves = ValveDynamics(hysteresis_ma=80.0, response_time_s=0.0, max_current_ma=1600.0)
+    valves.advance(0.0015, (1600.0, 1000.0, 0.0, 0.0))
+    assert valves.effective_ma[0] == 1600.0
+    assert valves.effective_ma[1] == 960.0  # inside the range the play still lags by half width
+    valves.advance(0.0015, (0.0, 0.0, 0.0, 0.0))
+    assert valves.effective_ma == [0.0, 0.0, 0.0, 0.0]

@@ -5,8 +5,9 @@ Fed once per cycle by the caller (pure accumulator, no clock of its own):
   supply, as in high-side regeneration, is not credited).
 - APV, a conventional asymmetric 4-way valve at constant p_S: supply flow A_P*v extending,
   A_R*|v| retracting.
-- REG, the regenerative spool of Fig. 10: as APV, but extending under a tensile load
-  F < F_0 = p_T*(A_P - A_R) only the rod volume (A_P - A_R)*v comes from the supply.
+- REG, the regenerative spool of Fig. 10: as APV, but extending under a pulling (tensile)
+  load F < 0 the rod-side oil is fed back to the piston side, so only the rod volume
+  (A_P - A_R)*v comes from the supply (the paper: regeneration "at pulling loads (F < 0)").
 Joules, Pa, m^3/s, m/s, N. A *phase* is a maximal span of one label (the controller state)
 in the order fed.
 """
@@ -42,19 +43,17 @@ class EnergyTotals:
 class EnergyAccumulator:
     """Integrates CPS, APV and REG supply energy, per phase and in total.
 
-    ``piston_area_m2`` > ``rod_area_m2`` > 0; ``tank_pressure_pa`` >= 0 sets F_0.
+    ``piston_area_m2`` > ``rod_area_m2`` > 0 (m^2).
     """
 
     def __init__(
         self,
         piston_area_m2: float,
         rod_area_m2: float,
-        tank_pressure_pa: float,
         start_s: float = 0.0,
     ) -> None:
         self.piston_area_m2 = piston_area_m2
         self.rod_area_m2 = rod_area_m2
-        self.threshold_force_n = tank_pressure_pa * (piston_area_m2 - rod_area_m2)
         self.time_s = start_s
         self.phases: list[PhaseEnergy] = []
         self.cps_j = 0.0
@@ -63,13 +62,8 @@ class EnergyAccumulator:
 
     @classmethod
     def from_config(cls, cfg: CpsConfig, start_s: float = 0.0) -> EnergyAccumulator:
-        """Areas and F_0 from a parameter set."""
-        return cls(
-            cfg.cylinder.piston_area_m2,
-            cfg.cylinder.rod_area_m2,
-            cfg.supply.tank_pressure_pa,
-            start_s,
-        )
+        """The cylinder's areas from a parameter set."""
+        return cls(cfg.cylinder.piston_area_m2, cfg.cylinder.rod_area_m2, start_s)
 
     def add(
         self,
@@ -88,7 +82,7 @@ class EnergyAccumulator:
         v = velocity_m_s
         if v > 0.0:
             apv_flow = self.piston_area_m2 * v
-            if load_force_n < self.threshold_force_n:
+            if load_force_n < 0.0:
                 reg_flow = (self.piston_area_m2 - self.rod_area_m2) * v
             else:
                 reg_flow = apv_flow

@@ -162,7 +162,9 @@ class Plant:
         self.gamma_pa = plant.orifice_regularisation_bar * BAR_TO_PA
         self.cavitation_pa = plant.cavitation_pressure_bar * BAR_TO_PA
         self.substeps = plant.integration_substeps
-        self.valves = ValveDynamics(plant.valve_hysteresis_ma, cfg.valves.response_time_s)
+        self.valves = ValveDynamics(
+            plant.valve_hysteresis_ma, cfg.valves.response_time_s, cfg.valves.max_current_ma
+        )
         self.pressure_s_pa = cfg.supply.supply_pressure_pa
         self.pressure_t_pa = cfg.supply.tank_pressure_pa
         pt = self.pressure_t_pa

@@ -36,11 +36,18 @@ class ValveDynamics:
 
     ``hysteresis_ma`` is the full width of the play (>= 0), ``response_time_s`` the lag's time
     constant (>= 0; 0 means the effective current follows the play output at once).
+    ``max_current_ma`` is I_max: the poppet's travel ends there. The play acts only between the
+    end stops: a command at or above I_max drives the poppet onto its stop (fully open) and
+    0 mA lets the spring seat it (closed), whatever the friction, so the hysteresis never leaves
+    a "fully open" valve short of open or a de-energised valve ajar.
     """
 
-    def __init__(self, hysteresis_ma: float, response_time_s: float) -> None:
+    def __init__(
+        self, hysteresis_ma: float, response_time_s: float, max_current_ma: float = math.inf
+    ) -> None:
         if hysteresis_ma < 0.0 or response_time_s < 0.0:
             raise ValueError("hysteresis_ma and response_time_s must be >= 0")
+        self.max_current_ma = max_current_ma
         self.half_width_ma = 0.5 * hysteresis_ma
         self.response_time_s = response_time_s
         self.played_ma: list[float] = [0.0, 0.0, 0.0, 0.0]  # play output, the lag's target
@@ -76,11 +83,18 @@ class ValveDynamics:
         decay = self._decay
         weight = self._mean_weight
         half = self.half_width_ma
+        i_max = self.max_current_ma
         played = self.played_ma
         effective = self.effective_ma
         means = [0.0, 0.0, 0.0, 0.0]
         for k in range(4):
-            target = play(played[k], commanded_ma[k], half)
+            command = commanded_ma[k]
+            if command >= i_max:
+                target = i_max  # on the end stop: fully open
+            elif command <= 0.0:
+                target = 0.0  # de-energised: the spring seats the poppet
+            else:
+                target = play(played[k], command, half)
             played[k] = target
             start = effective[k]
             effective[k] = target + (start - target) * decay
