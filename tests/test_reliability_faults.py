@@ -8,6 +8,7 @@ are derived from the configuration (timeouts, period), never from a recorded fig
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import cache
 
 import can
@@ -38,26 +39,29 @@ def index_at(result: SimulationResult, time_s: float) -> int:
     return math.ceil(time_s / period_s(result) - 1e-6)
 
 
-def first_cycle(result: SimulationResult, predicate: object, start_s: float = T_FAULT_S) -> int:
+Predicate = Callable[[int], bool]
+
+
+def first_cycle(result: SimulationResult, predicate: Predicate,
+                start_s: float = T_FAULT_S) -> int:
     """The first cycle at or after ``start_s`` for which ``predicate(cycle)`` holds (-1: none)."""
-    assert callable(predicate)
     for k in range(index_at(result, start_s), len(result.series["t_s"])):
         if predicate(k):
             return k
     return -1
 
 
-def has_flag(result: SimulationResult, flag: FaultFlag) -> object:
+def has_flag(result: SimulationResult, flag: FaultFlag) -> Predicate:
     flags = result.series["fault_flags"]
-    return lambda k: int(flags[k]) & flag
+    return lambda k: bool(int(flags[k]) & flag)
 
 
-def in_state(result: SimulationResult, *states: ControlState) -> object:
+def in_state(result: SimulationResult, *states: ControlState) -> Predicate:
     values = result.series["state"]
     return lambda k: int(values[k]) in {int(s) for s in states}
 
 
-def all_closed(result: SimulationResult) -> object:
+def all_closed(result: SimulationResult) -> Predicate:
     cols = [result.series[c] for c in ("i_pa_ma", "i_at_ma", "i_pb_ma", "i_bt_ma")]
     return lambda k: all(col[k] == 0.0 for col in cols)
 
@@ -96,7 +100,7 @@ def test_joystick_frames_lost_close_all_valves_within_timeout_plus_one_cycle() -
     deadline = index_at(result, last_s + result.cfg.timeouts.joystick_s) + 1
     closed = first_cycle(result, all_closed(result), last_s)
     assert 0 <= closed <= deadline
-    assert all(all_closed(result)(k) for k in range(closed, len(result.series["t_s"])))  # type: ignore[operator]
+    assert all(all_closed(result)(k) for k in range(closed, len(result.series["t_s"])))
     assert int(result.series["state"][closed]) == S.O
     assert first_cycle(result, has_flag(result, FaultFlag.JOYSTICK_STALE), last_s) <= deadline
     assert_safe(result)
@@ -212,7 +216,7 @@ def test_a_chamber_dropout_enters_fallback_within_its_timeout_plus_one_cycle() -
     stale = first_cycle(result, has_flag(result, FaultFlag.CHAMBER_STALE))
     assert 0 <= stale <= deadline
     assert int(result.series["state"][stale]) == S.FALLBACK
-    assert first_cycle(result, lambda k: not in_state(result, S.FALLBACK)(k),  # type: ignore[operator]
+    assert first_cycle(result, lambda k: not in_state(result, S.FALLBACK)(k),
                        T_FAULT_S + 0.05) >= 0
     assert_safe(result)
 
@@ -233,7 +237,7 @@ def test_a_joystick_counter_jump_is_flagged_once_and_does_not_stop_the_drive() -
     result = run(f"e2e:joystick:skip=5@{T_FAULT_S}")
     assert result.summary["controller_rx"]["counter_jump"] == 1
     flagged = [k for k in range(len(result.series["t_s"]))
-               if has_flag(result, FaultFlag.JOYSTICK_E2E)(k)]  # type: ignore[operator]
+               if has_flag(result, FaultFlag.JOYSTICK_E2E)(k)]
     assert len(flagged) == 1
     assert first_cycle(result, all_closed(result)) == -1
     assert_safe(result)
@@ -279,7 +283,7 @@ def test_a_failed_send_goes_safe_from_the_next_cycle_until_the_bus_is_reopened()
     for k in range(k0 + 1, k0 + 1 + down):
         assert int(result.series["fault_flags"][k]) & FaultFlag.BUS_ERROR
         assert int(result.series["state"][k]) == S.SAFE
-        assert all_closed(result)(k)  # type: ignore[operator]
+        assert all_closed(result)(k)
     assert not int(result.series["fault_flags"][k0 + 1 + down]) & FaultFlag.BUS_ERROR
     assert result.summary["plant_rx"]["driver_timeout_cycles"] > 0
     assert_safe(result)

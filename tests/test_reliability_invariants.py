@@ -254,7 +254,7 @@ def test_replay_counts_violations_and_strict_mode_raises() -> None:
             source.close()
 
 
-def test_can_message_fixture_sanity() -> None:
+def test_frames_of_ids_not_declared_as_outputs_are_not_counter_checked() -> None:
     """The checker ignores frames of IDs it was not told are outputs (no counter rule)."""
     cfg = load_config(CONFIG)
     checker = InvariantChecker(cfg, {})

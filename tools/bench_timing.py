@@ -91,6 +91,85 @@ def run_empty_loop(config: Path, cycles: int, dump: Path) -> int:
     return 0
 
 
+class RecordedStream:
+    """A bus that hands out a lockstep run's machine-side frames at their recorded times.
+
+    In-process and thread-free: ``recv(0)`` returns the next frame whose time (relative to the
+    first ``recv``) has come on the monotonic clock, else None; ``send`` counts and drops. It
+    isolates the controller's own compute (drain bookkeeping, decode, step, encode) from a
+    transport: no WebSocket, no other process competing for the GIL or the CPU.
+    """
+
+    def __init__(self, frames: list[Any]) -> None:
+        self._due_ns = [round(f.timestamp * 1e9) for f in frames]
+        self._frames = frames
+        self._next = 0
+        self._origin_ns: int | None = None
+        self.sent = 0
+
+    def recv(self, timeout: float | None = None) -> Any:
+        now = time.monotonic_ns()
+        if self._origin_ns is None:
+            self._origin_ns = now
+        i = self._next
+        if i < len(self._frames) and self._due_ns[i] <= now - self._origin_ns:
+            self._next = i + 1
+            return self._frames[i]
+        return None
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        self.sent += 1
+
+    def shutdown(self) -> None:
+        pass
+
+
+def record_stream(scenario_name: str, cycles: int, path: Path) -> None:
+    """Write the machine-side frames of a lockstep run of ``cycles`` cycles to a BLF."""
+    import can
+
+    from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
+    from cps_controller.sim import load_run, run_lockstep
+
+    duration_s = cycles * 0.0015 + 2.0
+    scenario, cfg = load_run(scenario_name, [
+        f"scenario.duration_s={duration_s}", f"scenario.trajectory.stop_s={duration_s - 1}",
+        *BENCH_SET])
+    result = run_lockstep(scenario, cfg)
+    contract = Contract.from_config(cfg)
+    own = {contract.message(g).frame_id for g in OUTPUT_GROUPS}
+    with can.BLFWriter(path) as writer:
+        for frame in result.frames:
+            if frame.arbitration_id not in own:
+                writer.on_message_received(frame)
+
+
+def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: Path) -> int:
+    """The controller's real service loop fed by a recorded stream (see RecordedStream)."""
+    import can
+
+    from cps_controller.commands.run import dump_timing
+    from cps_controller.config import load_config
+    from cps_controller.runtime.rtsetup import RealtimeSession
+    from cps_controller.runtime.wiring import build_service
+
+    cfg = load_config(config, [f"runtime.stats_interval_s={cycles * 0.0015 * 2 + 10}",
+                               *BENCH_SET])
+    with can.BLFReader(stream_path) as reader:
+        stream = RecordedStream(list(reader))
+    service = build_service(cfg, bus=stream)
+    session = RealtimeSession(cfg.runtime)
+    outcomes = [o.as_fields() for o in session.apply()]
+    session.pause_gc()
+    try:
+        service.run(max_cycles=cycles)
+    finally:
+        session.release()
+    dump_timing(dump, service.executor.stats)
+    print(json.dumps({"rt_setup": outcomes, "frames_fed": stream._next, "sent": stream.sent}))
+    return 0
+
+
 def parse_cyclictest(text: str) -> dict[str, Any]:
     """Latency histogram (us buckets) of ``cyclictest -h`` into the same summary figures."""
     counts: dict[int, int] = {}
@@ -137,6 +216,35 @@ def stop(process: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
             process.wait()
 
 
+def start_remote(args: argparse.Namespace, cycles: int, config: Path, work: Path,
+                 logs: dict[str, Any], env: dict[str, str],
+                 processes: list[subprocess.Popen[Any]], url: str,
+                 port: int) -> subprocess.Popen[Any]:
+    """Hub, plant and controller processes on 127.0.0.1; returns the controller."""
+    hub = subprocess.Popen([*cli(), "hub", "--host", "127.0.0.1", "--port", str(port)],
+                           stderr=logs["hub"], stdout=logs["hub"], env=env)
+    processes.append(hub)
+    time.sleep(1.5)
+    run_s = args.duration + 15
+    plant = subprocess.Popen(
+        [*cli(), "plant", "--scenario", args.scenario, "--interface", "remote",
+         "--channel", url, "--scenario-set", f"duration_s={run_s}",
+         "--scenario-set", f"trajectory.stop_s={run_s - 1}",
+         "--sample-every", "100", "--report", str(work / "plant.json"), "--rt",
+         *[a for item in BENCH_SET for a in ("--set", item)]],
+        stderr=logs["plant"], stdout=logs["plant"], env=env)
+    processes.append(plant)
+    time.sleep(1.0)
+    controller = subprocess.Popen(
+        [*cli(), "run", "--config", str(config), "--interface", "remote", "--channel", url,
+         "--max-cycles", str(cycles), "--set", f"runtime.stats_interval_s={run_s * 2}",
+         "--timing-dump", str(work / "controller.npy"),
+         *[a for item in BENCH_SET for a in ("--set", item)]],
+        stderr=logs["controller"], stdout=logs["controller"], env=env)
+    processes.append(controller)
+    return controller
+
+
 def phase_summary(samples: npt.NDArray[np.int64]) -> dict[str, Any]:
     from cps_controller.runtime.stats import CHANNELS, summarise_ns
 
@@ -163,27 +271,16 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
     processes: list[subprocess.Popen[Any]] = []
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     try:
-        hub = subprocess.Popen([*cli(), "hub", "--host", "127.0.0.1", "--port", str(port)],
-                               stderr=logs["hub"], stdout=logs["hub"], env=env)
-        processes.append(hub)
-        time.sleep(1.5)
-        run_s = args.duration + 15
-        plant = subprocess.Popen(
-            [*cli(), "plant", "--scenario", args.scenario, "--interface", "remote",
-             "--channel", url, "--scenario-set", f"duration_s={run_s}",
-             "--scenario-set", f"trajectory.stop_s={run_s - 1}",
-             "--sample-every", "100", "--report", str(work / "plant.json"), "--rt",
-             *[a for item in BENCH_SET for a in ("--set", item)]],
-            stderr=logs["plant"], stdout=logs["plant"], env=env)
-        processes.append(plant)
-        time.sleep(1.0)
-        controller = subprocess.Popen(
-            [*cli(), "run", "--config", str(config), "--interface", "remote", "--channel", url,
-             "--max-cycles", str(cycles), "--set", f"runtime.stats_interval_s={run_s * 2}",
-             "--timing-dump", str(work / "controller.npy"),
-             *[a for item in BENCH_SET for a in ("--set", item)]],
-            stderr=logs["controller"], stdout=logs["controller"], env=env)
-        processes.append(controller)
+        if args.source == "recorded":
+            record_stream(args.scenario, cycles, work / "stream.blf")
+            controller = subprocess.Popen(
+                [sys.executable, __file__, "--recorded-controller", "--config", str(config),
+                 "--stream", str(work / "stream.blf"), "--cycles", str(cycles),
+                 "--dump", str(work / "controller.npy")],
+                stderr=logs["controller"], stdout=logs["controller"], env=env)
+            processes.append(controller)
+        else:
+            controller = start_remote(args, cycles, config, work, logs, env, processes, url, port)
         empty = subprocess.Popen(
             [sys.executable, __file__, "--empty-loop", "--config", str(config),
              "--cycles", str(cycles), "--dump", str(work / "empty.npy")],
@@ -216,6 +313,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "period_us": period_ns / 1e3,
         "duration_s": args.duration,
         "scenario": args.scenario,
+        "source": args.source,
         "work_dir": str(work),
         "controller": {"lateness_us": lateness_summary(ctrl[0], period_ns, tolerance_ns),
                        "compute_us": phase_summary(ctrl)},
@@ -255,9 +353,16 @@ def main() -> int:
     parser.add_argument("--config", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--cycles", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--dump", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--source", choices=("remote", "recorded"), default="remote",
+                        help="remote: plant process over a hub (default); recorded: the "
+                             "controller fed in-process by a recorded stream")
+    parser.add_argument("--recorded-controller", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--stream", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.empty_loop:
         return run_empty_loop(args.config, args.cycles, args.dump)
+    if args.recorded_controller:
+        return run_recorded_controller(args.config, args.stream, args.cycles, args.dump)
     result = benchmark(args)
     text = json.dumps(result, indent=2)
     print(text)

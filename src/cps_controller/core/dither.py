@@ -54,12 +54,6 @@ class Dither:
         """Dither period in control cycles."""
         return self._n
 
-    def sample_ma(self, cycle: int) -> float:
-        """Unlimited dither offset of ``cycle`` in mA (0 when disabled)."""
-        if not self._enabled:
-            return 0.0
-        return self._table_ma[cycle % self._n]
-
     def apply(self, current_ma: float, cycle: int) -> float:
         """``current_ma`` plus dither if it lies strictly inside (0, I_max); else unchanged."""
         if not self._enabled or not 0.0 < current_ma < self._max_ma:

@@ -1,5 +1,8 @@
 """Load force (Eq. 2), the lifted-tank threshold and the force bands of Table 1.
 
+The effective power of Eq. 1, P = (F - F_0) v, is not computed: its sign is all the state
+machine needs, and that is the sign of (F - F_0) times the direction (transitions.py).
+
 All forces in N, pressures in Pa (absolute), areas in m^2. Pure functions of plain floats.
 """
 
@@ -7,7 +10,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-__all__ = ["ForceBands", "effective_power_w", "force_bands", "load_force_n"]
+__all__ = ["ForceBands", "force_bands", "load_force_n"]
 
 
 def load_force_n(
@@ -15,11 +18,6 @@ def load_force_n(
 ) -> float:
     """F = p_A A_P - p_B A_R (Eq. 2): positive pushes the rod in (compressive load)."""
     return pressure_a_pa * area_p_m2 - pressure_b_pa * area_r_m2
-
-
-def effective_power_w(force_n: float, velocity_m_s: float, f0_n: float) -> float:
-    """P = (F - F_0) v (Eq. 1): > 0 driving (supply power needed), < 0 braking."""
-    return (force_n - f0_n) * velocity_m_s
 
 
 class ForceBands(NamedTuple):

@@ -1,18 +1,28 @@
-"""Joystick deflection (%) to desired piston velocity v_d (m/s).
+"""Joystick deflection (%) to desired piston velocity v_d (m/s), and the deflection's validity.
 
 v_d = sign(d) v_max ((|d| - deadband) / (100 - deadband)) ** exponent for |d| > deadband, else 0;
-positive deflection extends unless ``invert``. A deflection outside +-(100 + tolerance) % or not
-finite is invalid (the supervisor flags it and the core stops); inside the tolerance it is
-clamped to +-100 %, because a signal scaled to exactly 100 % may round a little beyond.
+positive deflection extends unless ``invert``. Beyond +-100 % the deflection is clamped to
++-100 % (a signal scaled to exactly 100 % may round a little beyond). Validity has one
+definition, :func:`deflection_valid`: finite and within +-``DEFLECTION_LIMIT_PERCENT``; the
+supervisor flags anything else JOYSTICK_INVALID and the core stops. The DBC's range for
+``Deflection`` is the signal's whole raw range, so every decodable frame reaches this check
+(a range check in the codec would make an over-range frame look stale instead of invalid).
 """
 
 from __future__ import annotations
 
 from cps_controller.config import JoystickConfig
 
-__all__ = ["DEFLECTION_LIMIT_PERCENT", "JoystickMap"]
+__all__ = ["DEFLECTION_LIMIT_PERCENT", "JoystickMap", "deflection_valid"]
 
-DEFLECTION_LIMIT_PERCENT = 100.5  # beyond this a deflection is invalid, not clamped
+# Beyond this a deflection is invalid, not clamped: 10 LSB of the contract's 0.05 % scaling is
+# far more than rounding of a 100 % signal, far less than a broken scaling (e.g. 150 %).
+DEFLECTION_LIMIT_PERCENT = 100.5
+
+
+def deflection_valid(deflection_percent: float) -> bool:
+    """True for a finite deflection within +-DEFLECTION_LIMIT_PERCENT (%); False for NaN."""
+    return -DEFLECTION_LIMIT_PERCENT <= deflection_percent <= DEFLECTION_LIMIT_PERCENT
 
 
 class JoystickMap:
@@ -28,22 +38,19 @@ class JoystickMap:
         self._v_max = cfg.max_velocity_m_s
         self._sign = -1.0 if cfg.invert else 1.0
 
-    @staticmethod
-    def is_valid(deflection_percent: float) -> bool:
-        """True for a finite deflection within +-100.5 %."""
-        return -DEFLECTION_LIMIT_PERCENT <= deflection_percent <= DEFLECTION_LIMIT_PERCENT
-
     def is_neutral(self, deflection_percent: float) -> bool:
         """True inside the deadband (the joystick commands standstill)."""
         return -self._deadband <= deflection_percent <= self._deadband
 
     def velocity_m_s(self, deflection_percent: float) -> float:
-        """Desired velocity in m/s, in [-v_max, v_max]; 0 inside the deadband or if invalid."""
+        """Desired velocity in m/s, in [-v_max, v_max]; 0 inside the deadband or for NaN.
+
+        Total over floats: beyond +-100 % it clamps (validity is :func:`deflection_valid`'s
+        business, checked by the supervisor before the core uses v_d).
+        """
         d = deflection_percent
-        if not -DEFLECTION_LIMIT_PERCENT <= d <= DEFLECTION_LIMIT_PERCENT:
-            return 0.0
         magnitude = abs(d)
-        if magnitude <= self._deadband:
+        if not magnitude > self._deadband:
             return 0.0
         fraction = min(1.0, (magnitude - self._deadband) * self._scale)
         if not self._linear:

@@ -1,8 +1,20 @@
 """Metering: desired flow and pressure drop -> the metering valve's current and opening (Eq. 3).
 
 The characteristic's inverse does the work (ideal: Eq. 3 and the linear current law; measured:
-the map). This module adds the bookkeeping the core reports: saturation (flow out of reach:
-xi capped at 1, I_max) and a missing pressure drop (dp <= 0: held at I_max, never divided).
+the map). This module adds what the core must decide and report around it:
+
+- saturation: the flow is out of reach at this dp -> xi capped at 1, I_max (METERING_SATURATED);
+- a missing pressure drop (dp <= 0 or not a number), never divided by (NO_PRESSURE_DROP). What
+  the valve then gets depends on which side of the chamber it sits:
+
+  * a *supply-side* metering valve (PA in I_R / I_F, PB in III) with p_chamber >= p_S would
+    pass oil from the chamber back into the supply: it gets 0 mA, so the seat closes and holds
+    the load (the chamber is then a trapped volume; the load is beyond what the supply can push,
+    which the controller also reports as FORCE_OUT_OF_BAND);
+  * a *tank-side* metering valve (AT in II, BT in IV) with p_chamber <= p_T means the chamber
+    sucks: it gets I_max, because opening fully is what keeps the chamber from cavitating.
+
+All currents in mA, flows in m^3/s, pressure drops in Pa. Real-time safe.
 """
 
 from __future__ import annotations
@@ -11,7 +23,7 @@ from typing import NamedTuple
 
 from cps_controller.valvemap import ValveCharacteristicModel
 
-__all__ = ["Metering", "current_for_opening", "meter"]
+__all__ = ["Meter", "Metering"]
 
 
 class Metering(NamedTuple):
@@ -20,26 +32,61 @@ class Metering(NamedTuple):
     current_ma: float  # in {0} U [I_open, I_max]
     opening: float  # xi in [0, 1]
     saturated: bool  # flow out of reach at this dp: I_max
-    no_pressure_drop: bool  # dp <= 0 (or not a number): I_max
+    no_pressure_drop: bool  # dp <= 0 (or not a number): 0 mA supply side, I_max tank side
 
 
-def meter(characteristic: ValveCharacteristicModel, flow_m3_s: float, dp_pa: float) -> Metering:
-    """Invert the characteristic for ``flow_m3_s`` >= 0 at ``dp_pa``. Real-time safe."""
-    if not flow_m3_s > 0.0:
-        return Metering(0.0, 0.0, False, False)
-    max_ma = characteristic.max_current_ma
-    if not dp_pa > 0.0:
-        return Metering(max_ma, 1.0, False, True)
-    current = characteristic.current_ma(flow_m3_s, dp_pa)
-    if current >= max_ma:
-        return Metering(max_ma, 1.0, True, False)
-    return Metering(current, characteristic.opening(current), False, False)
+_IDLE = Metering(0.0, 0.0, False, False)
+_HOLD = Metering(0.0, 0.0, False, True)  # supply side without pressure drop: seat holds
 
 
-def current_for_opening(opening: float, opening_current_ma: float, max_current_ma: float) -> float:
-    """The current law: 0 mA closed, I_open + xi (I_max - I_open) for xi in (0, 1)."""
-    if not opening > 0.0:
-        return 0.0
-    if opening >= 1.0:
-        return max_current_ma
-    return opening_current_ma + opening * (max_current_ma - opening_current_ma)
+class Meter:
+    """The metering valve's inverse with the valve's current range resolved once.
+
+    Args:
+        characteristic: the valves' static characteristic (ideal or measured map).
+    """
+
+    __slots__ = ("_current_of", "_full", "_i_max", "_i_open", "_opening_of", "_span")
+
+    def __init__(self, characteristic: ValveCharacteristicModel) -> None:
+        self._i_open = float(characteristic.opening_current_ma)
+        self._i_max = float(characteristic.max_current_ma)
+        self._span = self._i_max - self._i_open
+        self._current_of = characteristic.current_ma
+        self._opening_of = characteristic.opening
+        self._full = Metering(self._i_max, 1.0, False, True)
+
+    @property
+    def max_current_ma(self) -> float:
+        """I_max in mA (fully open)."""
+        return self._i_max
+
+    def meter(self, flow_m3_s: float, dp_pa: float, supply_side: bool) -> Metering:
+        """Invert the characteristic for ``flow_m3_s`` >= 0 at ``dp_pa`` (Pa, any value).
+
+        ``supply_side``: the valve connects the supply to the chamber (see the module docstring
+        for what a missing pressure drop means on either side).
+        """
+        if not flow_m3_s > 0.0:
+            return _IDLE
+        if not dp_pa > 0.0:
+            return _HOLD if supply_side else self._full
+        current = self._current_of(flow_m3_s, dp_pa)
+        if not current < self._i_max:
+            return Metering(self._i_max, 1.0, True, False)
+        return Metering(current, self._opening_of(current), False, False)
+
+    def current_ma(self, opening: float) -> float:
+        """The current law for opening xi (0 closed, I_max fully open), mA."""
+        if not opening > 0.0:
+            return 0.0
+        if opening >= 1.0:
+            return self._i_max
+        return self._i_open + opening * self._span
+
+    def opening(self, current_ma: float) -> float:
+        """Opening xi in [0, 1] of a current under the current law (0 at or below I_open)."""
+        if not current_ma > self._i_open:
+            return 0.0
+        xi = (current_ma - self._i_open) / self._span
+        return xi if xi < 1.0 else 1.0

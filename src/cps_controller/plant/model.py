@@ -243,50 +243,62 @@ class Plant:
         contact = 0.0
         for _ in range(n):
             # -- stage 1: flows, conductances, derivative at the substep's start
-            d = ps - pa
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                if d < 0.0:
-                    r = -r
-                s1 = r / (2.0 * d)
+            if k_pa == 0.0:  # closed valve: no flow, no conductance (skip the root)
+                q_pa = s1 = 0.0
             else:
-                u2 = d * d * inv_gam2
-                r = s_reg * d * (1.25 - 0.25 * u2)
-                s1 = s_reg * (1.25 - 0.75 * u2)
-            q_pa = k_pa * r
-            d = pa - pt
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                if d < 0.0:
-                    r = -r
-                s2 = r / (2.0 * d)
+                d = ps - pa
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    if d < 0.0:
+                        r = -r
+                    s1 = r / (2.0 * d)
+                else:
+                    u2 = d * d * inv_gam2
+                    r = s_reg * d * (1.25 - 0.25 * u2)
+                    s1 = s_reg * (1.25 - 0.75 * u2)
+                q_pa = k_pa * r
+            if k_at == 0.0:  # closed valve: no flow, no conductance (skip the root)
+                q_at = s2 = 0.0
             else:
-                u2 = d * d * inv_gam2
-                r = s_reg * d * (1.25 - 0.25 * u2)
-                s2 = s_reg * (1.25 - 0.75 * u2)
-            q_at = k_at * r
-            d = ps - pb
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                if d < 0.0:
-                    r = -r
-                s3 = r / (2.0 * d)
+                d = pa - pt
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    if d < 0.0:
+                        r = -r
+                    s2 = r / (2.0 * d)
+                else:
+                    u2 = d * d * inv_gam2
+                    r = s_reg * d * (1.25 - 0.25 * u2)
+                    s2 = s_reg * (1.25 - 0.75 * u2)
+                q_at = k_at * r
+            if k_pb == 0.0:  # closed valve: no flow, no conductance (skip the root)
+                q_pb = s3 = 0.0
             else:
-                u2 = d * d * inv_gam2
-                r = s_reg * d * (1.25 - 0.25 * u2)
-                s3 = s_reg * (1.25 - 0.75 * u2)
-            q_pb = k_pb * r
-            d = pb - pt
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                if d < 0.0:
-                    r = -r
-                s4 = r / (2.0 * d)
+                d = ps - pb
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    if d < 0.0:
+                        r = -r
+                    s3 = r / (2.0 * d)
+                else:
+                    u2 = d * d * inv_gam2
+                    r = s_reg * d * (1.25 - 0.25 * u2)
+                    s3 = s_reg * (1.25 - 0.75 * u2)
+                q_pb = k_pb * r
+            if k_bt == 0.0:  # closed valve: no flow, no conductance (skip the root)
+                q_bt = s4 = 0.0
             else:
-                u2 = d * d * inv_gam2
-                r = s_reg * d * (1.25 - 0.25 * u2)
-                s4 = s_reg * (1.25 - 0.75 * u2)
-            q_bt = k_bt * r
+                d = pb - pt
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    if d < 0.0:
+                        r = -r
+                    s4 = r / (2.0 * d)
+                else:
+                    u2 = d * d * inv_gam2
+                    r = s_reg * d * (1.25 - 0.25 * u2)
+                    s4 = s_reg * (1.25 - 0.75 * u2)
+                q_bt = k_bt * r
             vol_pa += q_pa
             vol_at += q_at
             vol_pb += q_pb
@@ -328,34 +340,38 @@ class Plant:
             pb2 = pb + h * k1b
             q2a = 0.0
             q2b = 0.0
-            d = ps - pa2
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                r = r if d > 0.0 else -r
-            else:
-                r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
-            q2a += k_pa * r
-            d = pa2 - pt
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                r = r if d > 0.0 else -r
-            else:
-                r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
-            q2a -= k_at * r
-            d = ps - pb2
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                r = r if d > 0.0 else -r
-            else:
-                r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
-            q2b += k_pb * r
-            d = pb2 - pt
-            if d >= gam or d <= -gam:
-                r = math.sqrt(abs(d)) * inv_sqrt_pn
-                r = r if d > 0.0 else -r
-            else:
-                r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
-            q2b -= k_bt * r
+            if k_pa != 0.0:
+                d = ps - pa2
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    r = r if d > 0.0 else -r
+                else:
+                    r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
+                q2a += k_pa * r
+            if k_at != 0.0:
+                d = pa2 - pt
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    r = r if d > 0.0 else -r
+                else:
+                    r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
+                q2a -= k_at * r
+            if k_pb != 0.0:
+                d = ps - pb2
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    r = r if d > 0.0 else -r
+                else:
+                    r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
+                q2b += k_pb * r
+            if k_bt != 0.0:
+                d = pb2 - pt
+                if d >= gam or d <= -gam:
+                    r = math.sqrt(abs(d)) * inv_sqrt_pn
+                    r = r if d > 0.0 else -r
+                else:
+                    r = s_reg * d * (1.25 - 0.25 * d * d * inv_gam2)
+                q2b -= k_bt * r
             xc = 0.0 if x2 < 0.0 else (stroke if x2 > stroke else x2)
             ca2 = e / (v0a + ap * xc)
             cb2 = e / (v0b + ar * (stroke - xc))
