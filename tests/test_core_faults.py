@@ -58,12 +58,11 @@ CHAMBER_FAULTS = [
     ({"status_b": SensorStatus.NOT_AVAILABLE}, FaultFlag.SENSOR_B),
     ({"pressure_a_pa": math.nan}, FaultFlag.SENSOR_A),
     ({"pressure_b_pa": -1e5}, FaultFlag.SENSOR_B),
-    ({"pressure_a_pa": P_S + 40e5}, FaultFlag.SENSOR_A),  # above supply + margin
     ({"pressure_b_pa": 600e5}, FaultFlag.SENSOR_B),  # beyond the sensor range
     ({"chamber_age_s": 0.05}, FaultFlag.CHAMBER_STALE),
-    ({"chamber_e2e_error": True}, FaultFlag.CHAMBER_E2E),
+    ({"pressure_a_pa": 460e5}, FaultFlag.SENSOR_A),  # beyond pressure_max_bar = 450
 ]
-IDS = ["status-a", "status-b", "nan", "negative", "implausible", "range", "stale", "e2e"]
+IDS = ["status-a", "status-b", "nan", "negative", "range-b", "stale", "range-a"]
 
 
 @pytest.mark.parametrize(("override", "flag"), CHAMBER_FAULTS, ids=IDS)
@@ -154,12 +153,18 @@ def test_latched_repress_while_sensor_still_faulty_does_not_clear() -> None:
 
 @pytest.mark.parametrize("bits", [int(FaultFlag.OVERRUN), int(FaultFlag.BUS_ERROR), 1 << 20])
 def test_external_fault_forces_safe_while_set_with_auto_exit(bits: int) -> None:
-    """External faults give SAFE (all closed) as long as they are set; auto exit after."""
+    """External faults give SAFE (all closed) as long as they are set; auto exit after, once
+    the joystick has been back in neutral."""
     ctrl = make_controller(cfg())
-    seq = [good_inputs(0, 50.0, 10e3, external_faults=bits), good_inputs(1, 50.0, 10e3)]
+    seq = [
+        good_inputs(0, 50.0, 10e3, external_faults=bits),
+        good_inputs(1, 50.0, 10e3),
+        good_inputs(2, 0.0, 10e3),
+        good_inputs(3, 50.0, 10e3),
+    ]
     results = run(ctrl, seq)
     assert results[0].outputs.state is S.SAFE and results[0].outputs.currents_ma() == CLOSED
-    assert results[1].outputs.state is S.I_R
+    assert [r.outputs.state for r in results[1:]] == [S.O, S.O, S.I_R]
 
 
 def test_external_fault_latched_until_neutral_repress() -> None:

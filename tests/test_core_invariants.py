@@ -72,7 +72,12 @@ def check_invariants(ctrl: Controller, inputs: list[Inputs]) -> None:
         for current in currents:
             assert math.isfinite(current) and 0.0 <= current <= i_max
         assert 0.0 <= out.metering <= 1.0
-        assert math.isfinite(out.load_force_n) and math.isfinite(out.velocity_desired_m_s)
+        # NaN load force means "no estimate": only while the chamber readings are unusable.
+        no_estimate = FaultFlag.SENSOR_A | FaultFlag.SENSOR_B | FaultFlag.CHAMBER_STALE
+        assert math.isfinite(out.load_force_n) or (
+            math.isnan(out.load_force_n) and out.fault_flags & no_estimate
+        )
+        assert math.isfinite(out.velocity_desired_m_s)
         assert isinstance(out.state, ControlState)
         for chamber, (a, b) in enumerate(((0, 1), (2, 3))):
             both = currents[a] > 0.0 and currents[b] > 0.0

@@ -46,8 +46,13 @@ F_MIN = P_T * A_P - P_S * A_R
 
 
 def make_config(**sections: dict[str, Any]) -> CpsConfig:
-    """Table A1a with the given sections merged in (section -> {key: value})."""
+    """Table A1a with the given sections merged in (section -> {key: value}).
+
+    The power-up neutral lock is off unless a test asks for it: most tests deflect the joystick
+    from the first cycle (the lock has its own tests).
+    """
     data = copy.deepcopy(TABLE_A1A)
+    data.setdefault("faults", {}).setdefault("neutral_at_start", False)
     for name, values in sections.items():
         data.setdefault(name, {}).update(values)
     return config_from_dict(data, "test", REPO / "config")

@@ -130,14 +130,14 @@ def test_reversal_passes_through_standstill(source: ControlState) -> None:
     assert results[2].outputs.state in (S.II, S.III)
 
 
-def test_force_beyond_force_mode_band_is_flagged_and_saturates() -> None:
-    """F above p_S A_P - p_T A_R in I_F is reported and the metering valve goes to I_max."""
+def test_force_beyond_force_mode_band_is_flagged_and_the_supply_valve_holds() -> None:
+    """F above p_S A_P - p_T A_R in I_F (p_A above p_S) is reported and PA gets 0 mA."""
     ctrl = make_controller(unmanaged())
     out = run(ctrl, [good_inputs(0, 50.0, 65e3)])[-1].outputs
     assert out.state is S.I_F
     assert out.fault_flags & FaultFlag.FORCE_OUT_OF_BAND
     assert out.fault_flags & FaultFlag.NO_PRESSURE_DROP
-    assert out.current_pa_ma == I_MAX and out.metering == 1.0
+    assert out.current_pa_ma == 0.0 and out.metering == 0.0
 
 
 def test_tensile_force_beyond_band_is_flagged_in_iv() -> None:

@@ -19,7 +19,7 @@ def test_extending_under_compressive_load_apv_draws_piston_flow() -> None:
 
 
 def test_regenerative_spool_draws_only_rod_volume_under_tensile_load() -> None:
-    """Extending under a pulling load (F < 0), REG draws p_S*(A_P - A_R)*v and CPS braking draws nothing."""
+    """Extending under a pulling load (F < 0), REG draws p_S*(A_P - A_R)*v; CPS braking none."""
     acc = EnergyAccumulator(AP, AR)
     acc.add(0.5, "IV", PS, 0.0, 0.0, 0.1, -10e3)
     assert acc.totals.reg_j == pytest.approx(PS * (AP - AR) * 0.1 * 0.5)

@@ -161,14 +161,15 @@ def decoded_chamber(result: SimulationResult) -> list[tuple[float, float]]:
     return out
 
 
-def test_spikes_beyond_plausibility_raise_sensor_a_in_the_same_cycle() -> None:
-    """spikes=300bar on p_A: every cycle whose received reading is above p_S + margin carries
-    SENSOR_A, and the drive is in FALLBACK then."""
-    result = run(f"chamber_a:spikes=300bar@{T_FAULT_S}")
+def test_spikes_outside_the_sensor_range_raise_sensor_a_in_the_same_cycle() -> None:
+    """spikes=400bar on p_A: every cycle whose received reading is outside
+    [faults.pressure_min_bar, faults.pressure_max_bar] carries SENSOR_A and is in FALLBACK."""
+    result = run(f"chamber_a:spikes=400bar@{T_FAULT_S}")
     cfg = result.cfg
-    limit_bar = cfg.supply.supply_pressure_bar + cfg.faults.above_supply_margin_bar
+    low, high = cfg.faults.pressure_min_bar, cfg.faults.pressure_max_bar
     flags = result.series["fault_flags"]
-    spikes = [(t, p) for t, p in decoded_chamber(result) if t >= T_FAULT_S - 1e-9 and p > limit_bar]
+    spikes = [(t, p) for t, p in decoded_chamber(result)
+              if t >= T_FAULT_S - 1e-9 and not low <= p <= high]
     assert spikes
     for t, _p in spikes:
         k = index_at(result, t)
@@ -221,13 +222,30 @@ def test_a_chamber_dropout_enters_fallback_within_its_timeout_plus_one_cycle() -
     assert_safe(result)
 
 
-def test_a_chamber_frame_with_a_bad_crc_is_rejected_and_flagged_in_its_cycle() -> None:
-    """e2e:chamber:bad_crc: counted as bad_crc, CHAMBER_E2E and FALLBACK in that cycle."""
+def test_a_single_chamber_frame_with_a_bad_crc_is_flagged_but_not_a_sensor_fault() -> None:
+    """e2e:chamber:bad_crc (one frame): counted as bad_crc, CHAMBER_E2E in that cycle; with
+    faults.chamber_e2e_fault_frames > 1 the drive carries on (no FALLBACK)."""
     result = run(f"e2e:chamber:bad_crc@{T_FAULT_S}")
+    assert result.cfg.faults.chamber_e2e_fault_frames > 1
     assert result.summary["controller_rx"]["bad_crc"] == 1
     k0 = index_at(result, T_FAULT_S)
     assert first_cycle(result, has_flag(result, FaultFlag.CHAMBER_E2E)) == k0
-    assert int(result.series["state"][k0]) == S.FALLBACK
+    assert first_cycle(result, in_state(result, S.FALLBACK)) == -1
+    assert_safe(result)
+
+
+@pytest.mark.parametrize("spec", ["e2e:chamber:bad_crc", "e2e:chamber:repeat"])
+def test_consecutive_rejected_chamber_frames_enter_fallback_after_the_configured_count(
+        spec: str) -> None:
+    """Chamber frames rejected for 30 ms: FALLBACK (both sensors faulty) exactly in the cycle of
+    the faults.chamber_e2e_fault_frames-th consecutive rejected frame, not before."""
+    result = run(f"{spec}@{T_FAULT_S}+0.03")
+    n = result.cfg.faults.chamber_e2e_fault_frames
+    k0 = index_at(result, T_FAULT_S)
+    fallback = first_cycle(result, in_state(result, S.FALLBACK))
+    assert fallback == k0 + n - 1
+    flags = int(result.series["fault_flags"][fallback])
+    assert flags & FaultFlag.SENSOR_A and flags & FaultFlag.SENSOR_B
     assert_safe(result)
 
 
@@ -316,18 +334,23 @@ def test_a_supply_dropout_is_flagged_within_its_timeout_plus_one_cycle() -> None
     assert 0 <= first_cycle(result, has_flag(result, FaultFlag.SUPPLY_FAULT), last_s) <= deadline
 
 
-def test_a_supply_collapse_under_load_is_reported() -> None:
-    """supply_collapse=60bar under 20 kN (measured supply): p_A above the new p_S + margin is
-    reported (SENSOR_A, FALLBACK) within one supply period plus the supply frame's cycle; later
-    FORCE_OUT_OF_BAND / NO_PRESSURE_DROP report that the load cannot be held (open item: the
-    load then drives oil back into the supply line)."""
+def test_a_supply_collapse_under_load_is_reported_and_the_inlet_closes() -> None:
+    """supply_collapse=60bar under 20 kN (measured supply): in the cycle the first collapsed
+    supply frame arrives the core reports it (FORCE_OUT_OF_BAND or NO_PRESSURE_DROP) and closes
+    the inlet PA (a seat valve is no check valve); the load is then held, not driven back."""
     result = run(f"supply_collapse=60bar@{T_FAULT_S}", *MEASURED)
-    k = first_cycle(result, has_flag(result, FaultFlag.SENSOR_A))
-    assert 0 <= k <= index_at(result, T_FAULT_S + 0.010) + 1
-    union = 0
-    for flags in result.series["fault_flags"]:
-        union |= int(flags)
-    assert union & (FaultFlag.FORCE_OUT_OF_BAND | FaultFlag.NO_PRESSURE_DROP)
+    receiver = Contract.from_config(result.cfg).receiver("supply")
+    collapsed = []
+    for msg in group_frames(result, "supply"):
+        accepted = receiver.accept(msg, msg.timestamp)
+        if isinstance(accepted, Accepted) and accepted.values["pressure_s"] < 100.0:
+            collapsed.append(msg.timestamp)
+    k = index_at(result, collapsed[0])
+    overload = FaultFlag.FORCE_OUT_OF_BAND | FaultFlag.NO_PRESSURE_DROP
+    assert first_cycle(result, has_flag(result, overload)) == k
+    assert result.series["i_pa_ma"][k] == 0.0
+    v_d = result.series["v_desired_mm_s"][-1]
+    assert abs(result.series["v_mm_s"][-1]) < 0.1 * v_d
     assert_safe(result)
 
 

@@ -239,15 +239,16 @@ class FaultsConfig(_Model):
     fallback_max_velocity_mm_s: float = Field(
         default=100.0, gt=0, le=5000, description="speed limit while in fallback"
     )
+    neutral_at_start: bool = Field(
+        default=True,
+        description="after power-up, stay in O until a valid joystick frame shows neutral",
+    )
     chamber_e2e_fault_frames: int = Field(
         default=3, ge=1, le=1000,
         description="consecutive rejected chamber frames that mark both chamber sensors faulty",
     )
     pressure_min_bar: float = Field(default=0.0, ge=0, le=500, description="plausible minimum")
     pressure_max_bar: float = Field(default=450.0, gt=0, le=500, description="sensor range top")
-    above_supply_margin_bar: float = Field(
-        default=30.0, ge=0, le=500, description="a chamber above p_S + margin is implausible"
-    )
 
     @model_validator(mode="after")
     def _range_ordered(self) -> FaultsConfig:
@@ -268,7 +269,10 @@ class TransitionsConfig(_Model):
     enabled: bool = True
     rapid_mode_enabled: bool = True
     force_hysteresis_kn: float = Field(default=1.0, ge=0, le=1000)
-    min_dwell_ms: float = Field(default=60.0, ge=0, le=10_000)
+    min_dwell_ms: float = Field(
+        default=100.0, ge=0, le=10_000,
+        description="no change between moving states before this long in the present one",
+    )
     crossover_ms: float = Field(
         default=9.0, ge=0, le=1000, description="both valves of a chamber open"
     )

@@ -3,31 +3,62 @@
 One step, in order (each part lives in its own module):
 
 1. supervision: supply (configured or measured), joystick, chamber sensors, external faults;
+   consecutive cycles with a rejected chamber frame are counted here (supervision.py says why
+   one rejection is only a flag);
 2. fault memory (fallback.py): enter / leave the fault modes, auto or latched;
 3. mode: SAFE (external fault, or chamber fault with policy "safe") > O (joystick stale,
-   invalid or not enabled: all valves closed) > FALLBACK (chamber fault, policy "fallback") >
-   the Table 1 state chosen by transition management (transitions.py, quadrant.py);
+   invalid or not enabled, or the restart lock after a SAFE: all valves closed) > FALLBACK
+   (chamber fault, policy "fallback") > the Table 1 state chosen by transition management
+   (transitions.py, quadrant.py);
 4. currents: fully open valves I_max, the metering valve by the characteristic's inverse
-   (metering.py) with ramp-in, the coupled edges of Eqs. 4-5 in FALLBACK, 0 mA for closed;
+   (metering.py) with ramp-in, the coupled edges of Eqs. 4-5 in FALLBACK, 0 mA for closed.
+   A supply-side metering valve without pressure drop (chamber at or above p_S) gets 0 mA so
+   the seat holds the load; a reversal of the valve pattern (also into, out of or within
+   FALLBACK) passes one cycle with all four valves closed;
 5. cross-over window per chamber, then dither (dither.py) on currents strictly inside
    (0, I_max);
 6. flags and events: ``state_changed``, ``fault_raised`` / ``fault_cleared`` per bit,
-   ``crossover_started`` / ``crossover_ended``.
+   ``crossover_started`` / ``crossover_ended``. ``Inputs.external_faults`` bits that
+   ``FaultFlag`` does not define force SAFE like any external fault and show as BUS_ERROR.
+
+``Outputs.load_force_n`` is NaN whenever the chamber readings are not usable (FALLBACK, and
+SAFE or O during a chamber fault): there is no estimate, and 0 N would look like a real one
+(the output port sends the signal's default for NaN).
 
 Invariants, whatever the inputs (NaN, inf, negative, huge): every current is finite and in
 [0, I_max]; both valves of one chamber are open together only inside a cross-over window of at
 most ``crossover_ms``; no exception is raised. Same inputs, same outputs, bit for bit: the core
 reads no clock, no file and no global state (time enters only as ``Inputs.cycle``).
-The step is real-time safe: no allocation beyond the result tuples, no I/O, no logging.
+The step is real-time safe: no allocation beyond the result tuples, no I/O, no logging; fault
+bits are plain ints (core/flags.py), the force bands of a configured supply are built once.
 """
 
 from __future__ import annotations
 
+import math
+
 from cps_controller.config import CpsConfig, SensorFaultPolicy
 from cps_controller.core.dither import Dither
 from cps_controller.core.fallback import update_fault_memory
-from cps_controller.core.force import force_bands
+from cps_controller.core.flags import (
+    ALL,
+    BUS_ERROR,
+    CHAMBER_E2E,
+    CHAMBER_STALE,
+    CROSSOVER,
+    FORCE_OUT_OF_BAND,
+    JOYSTICK_INVALID,
+    JOYSTICK_STALE,
+    LATCHED,
+    METERING_SATURATED,
+    NAMES,
+    NO_PRESSURE_DROP,
+    SENSOR_A,
+    SENSOR_B,
+)
+from cps_controller.core.force import force_bands, load_force_n
 from cps_controller.core.joystick import JoystickMap
+from cps_controller.core.metering import Meter
 from cps_controller.core.quadrant import (
     AT,
     BT,
@@ -42,20 +73,20 @@ from cps_controller.core.quadrant import (
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.supervision import Supervisor
 from cps_controller.core.transitions import TransitionManager
-from cps_controller.core.types import ControlState, Event, FaultFlag, Inputs, Outputs
+from cps_controller.core.types import ControlState, Event, Inputs, Outputs
 from cps_controller.valvemap import ValveCharacteristicModel
 
 __all__ = ["Controller"]
 
 S = ControlState
 _NORMAL = frozenset((S.O, S.I_R, S.I_F, S.II, S.III, S.IV))
-_ALL_FLAGS = 0
-for _flag in FaultFlag:
-    _ALL_FLAGS |= int(_flag)
-_FLAG_NAMES = {int(f): str(f.name).lower() for f in FaultFlag if f.value}
-_JOYSTICK_UNUSABLE = FaultFlag.JOYSTICK_STALE | FaultFlag.JOYSTICK_INVALID
+_JOYSTICK_UNUSABLE = JOYSTICK_STALE | JOYSTICK_INVALID
+_CHAMBER_FAULT = SENSOR_A | SENSOR_B | CHAMBER_STALE  # bits that enter the fault policy
+_UNTRUSTED_A = SENSOR_A | CHAMBER_STALE
+_UNTRUSTED_B = SENSOR_B | CHAMBER_STALE
 _SATURATING_MAX = 1 << 30
 _NO_EVENTS: tuple[Event, ...] = ()
+_NAN = math.nan
 
 
 class Controller:
@@ -75,15 +106,16 @@ class Controller:
         self.characteristic = characteristic
         self._a_p = cfg.cylinder.piston_area_m2
         self._a_r = cfg.cylinder.rod_area_m2
-        self._i_open = float(characteristic.opening_current_ma)
-        self._i_max = float(characteristic.max_current_ma)
-        self._span = self._i_max - self._i_open
+        self._meter = Meter(characteristic)
+        self._i_max = self._meter.max_current_ma
         self._supervisor = Supervisor(cfg)
         self._joystick = JoystickMap(cfg.joystick)
         self._transitions = TransitionManager(cfg, characteristic)
         self._dither = Dither(cfg.dither, cfg.cycle.period_s, self._i_max)
         self._faults_cfg = cfg.faults
+        self._neutral_at_start = cfg.faults.neutral_at_start
         self._policy_safe = cfg.faults.chamber_sensor_policy is SensorFaultPolicy.SAFE
+        self._e2e_fault_cycles = cfg.faults.chamber_e2e_fault_frames
         self._alpha = cfg.faults.fallback_alpha
         self._beta = cfg.faults.fallback_beta
         self._v_fallback = cfg.faults.fallback_max_velocity_mm_s * 1e-3
@@ -92,6 +124,13 @@ class Controller:
         self._xo_cycles = self._transitions.crossover_cycles
         self._period_s = cfg.cycle.period_s
         self._specs = STATE_TABLE
+        # The configured supply is what the step uses unless a plausible measured one is
+        # configured: its force bands are built once, not every cycle.
+        self._fixed_supply_pa = cfg.supply.supply_pressure_pa
+        self._fixed_tank_pa = cfg.supply.tank_pressure_pa
+        self._fixed_bands = force_bands(
+            self._fixed_supply_pa, self._fixed_tank_pa, self._a_p, self._a_r
+        )
 
     # --- introspection for the shell and tests ---------------------------------------------
 
@@ -110,8 +149,14 @@ class Controller:
         return self._dither
 
     def initial_state(self) -> CoreState:
-        """Standstill, all valves closed, no fault memory."""
-        return CoreState()
+        """Standstill, all valves closed, no fault memory, restart lock set.
+
+        The lock means a controller that powers up (or is restarted by systemd) while the
+        joystick is deflected does not move the drive: it waits in O, flagging LATCHED, until a
+        valid joystick frame shows neutral - the usual machine-safety rule for start-up
+        (``faults.neutral_at_start``, on by default).
+        """
+        return CoreState(restart_lock=self._neutral_at_start)
 
     # --- the cycle -------------------------------------------------------------------------
 
@@ -124,150 +169,215 @@ class Controller:
         p_t = supply.tank_pa
         jflags = sup.joystick_flags(inputs)
         joystick_usable = not jflags & _JOYSTICK_UNUSABLE
-        cflags = sup.chamber_flags(inputs, p_s)
-        chamber_ok = cflags == 0
+        cflags = sup.chamber_flags(inputs)
+        # A rejected chamber frame only flags (the port keeps the last accepted values, their
+        # age bounded by staleness); a run of them marks both sensors of that frame faulty.
+        e2e_run = 0
+        if cflags & CHAMBER_E2E:
+            e2e_run = state.chamber_e2e_run + 1
+            if e2e_run >= self._e2e_fault_cycles:
+                e2e_run = self._e2e_fault_cycles
+                cflags |= SENSOR_A | SENSOR_B
+        chamber_fault = (cflags & _CHAMBER_FAULT) != 0
         try:
             external = int(inputs.external_faults)
         except (TypeError, ValueError, OverflowError):  # a shell bug must not stop the cycle
-            external = FaultFlag.BUS_ERROR
+            external = BUS_ERROR
         external_active = external != 0
-        flags = supply.flags | jflags | cflags | (external & _ALL_FLAGS)
+        flags = supply.flags | jflags | cflags
+        if external_active:
+            flags |= external & ALL
+            if external & ~ALL:  # a bit FaultFlag does not define: show it as a bus error
+                flags |= BUS_ERROR
 
         deflection = inputs.deflection_percent
         enable_now = joystick_usable and bool(inputs.enable)
         enable_prev = bool(inputs.enable) if joystick_usable else state.enable_prev
-        pressed = joystick_usable and enable_now and not state.enable_prev
         neutral = joystick_usable and self._joystick.is_neutral(deflection)
-        memory = update_fault_memory(
-            self._faults_cfg,
-            state.sensor_fault,
-            state.good_run,
-            state.external_latched,
-            chamber_ok,
-            external_active,
-            pressed,
-            neutral,
-        )
-        if memory.latched:
-            flags |= FaultFlag.LATCHED
+        if state.sensor_fault or chamber_fault or external_active or state.external_latched:
+            memory = update_fault_memory(
+                self._faults_cfg,
+                state.sensor_fault,
+                state.good_run,
+                state.external_latched,
+                chamber_fault,
+                cflags == 0,
+                external_active,
+                enable_now and not state.enable_prev,
+                neutral,
+            )
+            sensor_fault = memory.sensor_fault
+            good_run = memory.good_run
+            external_latched = memory.external_latched
+            if memory.latched:
+                flags |= LATCHED
+        else:  # the common case: no fault memory to advance
+            sensor_fault = external_latched = False
+            good_run = 0
         v_d = self._joystick.velocity_m_s(deflection) if enable_now else 0.0
 
         previous = state.state
-        force = 0.0
-        if chamber_ok:
-            force = inputs.pressure_a_pa * self._a_p - inputs.pressure_b_pa * self._a_r
+        force = _NAN
+        if not chamber_fault:
+            force = load_force_n(inputs.pressure_a_pa, inputs.pressure_b_pa, self._a_p, self._a_r)
 
         saturated = False
         no_dp = False
         metering = 0.0
         meter_valve = -1
+        direction = 0
         c_pa = c_at = c_pb = c_bt = 0.0
-        if (
-            external_active
-            or memory.external_latched
-            or (memory.sensor_fault and self._policy_safe)
-        ):
+        restart_lock = state.restart_lock
+        if external_active or external_latched or (sensor_fault and self._policy_safe):
             new = S.SAFE
             v_d = 0.0
-        elif not enable_now:
-            new = S.O
-        elif memory.sensor_fault:
-            new = S.FALLBACK
-            v_d = max(-self._v_fallback, min(self._v_fallback, v_d))
-            if v_d != 0.0:
-                dp_ref = p_s - p_t
-                if v_d > 0.0:
-                    meter_valve = BT
-                    m = self._meter(self._a_r * v_d, dp_ref)
-                else:
-                    meter_valve = AT
-                    m = self._meter(-self._a_p * v_d, dp_ref)
-                saturated = m[2]
-                no_dp = m[3]
-                xi = self._ramp(state, meter_valve, m[1])
-                metering = xi
-                ref_ma = self._current(xi)
-                follower_ma = self._current(
-                    min(1.0, (self._alpha if v_d > 0.0 else self._beta) * xi)
-                )
-                if v_d > 0.0:
-                    c_bt, c_pa = ref_ma, follower_ma
-                else:
-                    c_at, c_pb = ref_ma, follower_ma
+            restart_lock = True
         else:
-            bands = force_bands(p_s, p_t, self._a_p, self._a_r)
-            normal_prev = previous if previous in _NORMAL else S.O
-            new = self._transitions.select(
-                normal_prev,
-                state.dwell_cycles if previous is normal_prev else 0,
-                v_d,
-                force,
-                bands,
-                state.saturated,
-                state.no_pressure_drop,
-            )
-            if new is not S.O:
-                spec = self._specs[new]
-                roles = spec.roles
-                meter_valve = spec.metering_valve
-                kind = spec.dp_kind
-                p_a = inputs.pressure_a_pa
-                p_b = inputs.pressure_b_pa
-                if kind is DpKind.SUPPLY_TO_A:
-                    dp = p_s - p_a
-                elif kind is DpKind.A_TO_TANK:
-                    dp = p_a - p_t
-                elif kind is DpKind.SUPPLY_TO_B:
-                    dp = p_s - p_b
+            if restart_lock:
+                # After a SAFE nothing moves until the operator has let go of the joystick.
+                if neutral:
+                    restart_lock = False
                 else:
-                    dp = p_b - p_t
-                area = self._a_p if spec.piston_side else self._a_r
-                m = self._meter(abs(v_d) * area, dp)
-                saturated = m[2]
-                no_dp = m[3]
-                xi = self._ramp(state, meter_valve, m[1])
-                metering = xi
-                i_max = self._i_max
-                meter_ma = self._current(xi)
-                c_pa = meter_ma if meter_valve == PA else (i_max if roles[PA] is Role.OPEN else 0.0)
-                c_at = meter_ma if meter_valve == AT else (i_max if roles[AT] is Role.OPEN else 0.0)
-                c_pb = meter_ma if meter_valve == PB else (i_max if roles[PB] is Role.OPEN else 0.0)
-                c_bt = meter_ma if meter_valve == BT else (i_max if roles[BT] is Role.OPEN else 0.0)
-                if not holds_force(new, force, bands):
-                    flags |= FaultFlag.FORCE_OUT_OF_BAND
+                    flags |= LATCHED
+            if restart_lock or not enable_now:
+                new = S.O
+            elif sensor_fault:
+                new = S.FALLBACK
+                v_d = max(-self._v_fallback, min(self._v_fallback, v_d))
+                if v_d != 0.0:
+                    direction = 1 if v_d > 0.0 else -1
+                    if state.direction == -direction:
+                        direction = 0  # reversal: one cycle with every valve closed
+                    else:
+                        c_pa, c_at, c_pb, c_bt, metering, meter_valve, saturated, no_dp = (
+                            self._fallback_currents(state, inputs, cflags, v_d, p_s, p_t)
+                        )
+            else:
+                bands = (
+                    self._fixed_bands
+                    if p_s == self._fixed_supply_pa and p_t == self._fixed_tank_pa
+                    else force_bands(p_s, p_t, self._a_p, self._a_r)
+                )
+                normal_prev = previous if previous in _NORMAL else S.O
+                new = self._transitions.select(
+                    normal_prev,
+                    state.dwell_cycles if previous is normal_prev else 0,
+                    v_d,
+                    force,
+                    bands,
+                    state.saturated,
+                    state.no_pressure_drop,
+                )
+                if new is not S.O:
+                    spec = self._specs[new]
+                    direction = spec.direction
+                    if state.direction == -direction:
+                        # A reversal the state machine could not see (out of FALLBACK): one
+                        # cycle of O with every valve closed, as between Table 1 states.
+                        new = S.O
+                        direction = 0
+                    else:
+                        roles = spec.roles
+                        meter_valve = spec.metering_valve
+                        kind = spec.dp_kind
+                        supply_side = False
+                        if kind is DpKind.SUPPLY_TO_A:
+                            dp = p_s - inputs.pressure_a_pa
+                            supply_side = True
+                        elif kind is DpKind.A_TO_TANK:
+                            dp = inputs.pressure_a_pa - p_t
+                        elif kind is DpKind.SUPPLY_TO_B:
+                            dp = p_s - inputs.pressure_b_pa
+                            supply_side = True
+                        else:
+                            dp = inputs.pressure_b_pa - p_t
+                        area = self._a_p if spec.piston_side else self._a_r
+                        m = self._meter.meter(abs(v_d) * area, dp, supply_side)
+                        saturated = m.saturated
+                        no_dp = m.no_pressure_drop
+                        if no_dp and supply_side:
+                            # Chamber at or above supply: opening would push oil back into
+                            # the supply. Closed at once (no ramp): the seat holds the load.
+                            xi = 0.0
+                            flags |= FORCE_OUT_OF_BAND
+                        else:
+                            xi = self._ramp(state, meter_valve, m.opening)
+                        metering = xi
+                        i_max = self._i_max
+                        meter_ma = self._meter.current_ma(xi)
+                        c_pa = (
+                            meter_ma
+                            if meter_valve == PA
+                            else (i_max if roles[PA] is Role.OPEN else 0.0)
+                        )
+                        c_at = (
+                            meter_ma
+                            if meter_valve == AT
+                            else (i_max if roles[AT] is Role.OPEN else 0.0)
+                        )
+                        c_pb = (
+                            meter_ma
+                            if meter_valve == PB
+                            else (i_max if roles[PB] is Role.OPEN else 0.0)
+                        )
+                        c_bt = (
+                            meter_ma
+                            if meter_valve == BT
+                            else (i_max if roles[BT] is Role.OPEN else 0.0)
+                        )
+                        if not holds_force(new, force, bands):
+                            flags |= FORCE_OUT_OF_BAND
         if saturated:
-            flags |= FaultFlag.METERING_SATURATED
+            flags |= METERING_SATURATED
         if no_dp:
-            flags |= FaultFlag.NO_PRESSURE_DROP
+            flags |= NO_PRESSURE_DROP
 
-        # Cross-over windows, per chamber.
+        # Cross-over windows, per chamber. A window can only start where a chamber's open
+        # valve closes while its partner opens; elsewhere the call is skipped (same result).
         events: list[Event] | None = None
         prev_ma = state.currents_ma
         xo_a_valve, xo_a_left = state.crossover_valve_a, state.crossover_left_a
         xo_b_valve, xo_b_left = state.crossover_valve_b, state.crossover_left_b
-        if self._xo_cycles > 0 or xo_a_valve >= 0 or xo_b_valve >= 0:
+        n_xo = self._xo_cycles
+        ev_a = ev_b = None
+        if xo_a_valve >= 0 or (
+            n_xo > 0
+            and (
+                (c_pa == 0.0 and c_at > 0.0 and prev_ma[PA] > 0.0)
+                or (c_at == 0.0 and c_pa > 0.0 and prev_ma[AT] > 0.0)
+            )
+        ):
             c_pa, c_at, xo_a_valve, xo_a_left, ev_a = self._crossover(
                 "A", PA, AT, c_pa, c_at, prev_ma[PA], prev_ma[AT], xo_a_valve, xo_a_left, cycle
             )
+        if xo_b_valve >= 0 or (
+            n_xo > 0
+            and (
+                (c_pb == 0.0 and c_bt > 0.0 and prev_ma[PB] > 0.0)
+                or (c_bt == 0.0 and c_pb > 0.0 and prev_ma[BT] > 0.0)
+            )
+        ):
             c_pb, c_bt, xo_b_valve, xo_b_left, ev_b = self._crossover(
                 "B", PB, BT, c_pb, c_bt, prev_ma[PB], prev_ma[BT], xo_b_valve, xo_b_left, cycle
             )
-            if xo_a_valve >= 0 or xo_b_valve >= 0:
-                flags |= FaultFlag.CROSSOVER
-            if ev_a is not None or ev_b is not None:
-                events = [e for e in (ev_a, ev_b) if e is not None]
+        if xo_a_valve >= 0 or xo_b_valve >= 0:
+            flags |= CROSSOVER
+        if ev_a is not None or ev_b is not None:
+            events = [e for e in (ev_a, ev_b) if e is not None]
 
+        # Dither only acts strictly inside (0, I_max); most currents are 0 or I_max.
         dither = self._dither
+        i_max = self._i_max
         outputs = Outputs(
-            current_pa_ma=dither.apply(c_pa, cycle),
-            current_at_ma=dither.apply(c_at, cycle),
-            current_pb_ma=dither.apply(c_pb, cycle),
-            current_bt_ma=dither.apply(c_bt, cycle),
-            state=new,
-            fault_flags=flags,
-            load_force_n=force,
-            metering=metering,
-            velocity_desired_m_s=v_d,
+            dither.apply(c_pa, cycle) if 0.0 < c_pa < i_max else c_pa,
+            dither.apply(c_at, cycle) if 0.0 < c_at < i_max else c_at,
+            dither.apply(c_pb, cycle) if 0.0 < c_pb < i_max else c_pb,
+            dither.apply(c_bt, cycle) if 0.0 < c_bt < i_max else c_bt,
+            new,
+            flags,
+            force,
+            metering,
+            v_d,
         )
 
         if new is not previous:
@@ -291,7 +401,7 @@ class Controller:
         if changed:
             if events is None:
                 events = []
-            for bit, name in _FLAG_NAMES.items():
+            for bit, name in NAMES.items():
                 if changed & bit:
                     event_kind = "fault_raised" if flags & bit else "fault_cleared"
                     events.append(Event(cycle, event_kind, {"fault": name, "fault_flags": flags}))
@@ -306,38 +416,57 @@ class Controller:
             saturated,
             no_dp,
             flags,
-            memory.sensor_fault,
-            memory.good_run,
-            memory.external_latched,
+            sensor_fault,
+            good_run,
+            external_latched,
             enable_prev,
             (c_pa, c_at, c_pb, c_bt),
             xo_a_valve,
             xo_a_left,
             xo_b_valve,
             xo_b_left,
+            e2e_run,
+            restart_lock,
+            direction,
         )
         return StepResult(next_state, outputs, _NO_EVENTS if events is None else tuple(events))
 
     # --- helpers (real-time safe) ----------------------------------------------------------
 
-    def _meter(self, flow_m3_s: float, dp_pa: float) -> tuple[float, float, bool, bool]:
-        """(current, xi, saturated, no pressure drop) for the metering valve."""
-        if not flow_m3_s > 0.0:
-            return 0.0, 0.0, False, False
-        if not dp_pa > 0.0:
-            return self._i_max, 1.0, False, True
-        current = self.characteristic.current_ma(flow_m3_s, dp_pa)
-        if not current < self._i_max:
-            return self._i_max, 1.0, True, False
-        return current, self.characteristic.opening(current), False, False
+    def _fallback_currents(
+        self,
+        state: CoreState,
+        inputs: Inputs,
+        cflags: int,
+        v_d: float,
+        p_s: float,
+        p_t: float,
+    ) -> tuple[float, float, float, float, float, int, bool, bool]:
+        """Coupled edges of Eqs. 4-5 for ``v_d`` != 0 (fallback.py has the design).
 
-    def _current(self, xi: float) -> float:
-        """The current law: 0 closed, I_open + xi span inside, I_max fully open."""
-        if not xi > 0.0:
-            return 0.0
-        if xi >= 1.0:
-            return self._i_max
-        return self._i_open + xi * self._span
+        Returns (PA, AT, PB, BT currents in mA, metering xi, metering valve, saturated,
+        inlet held for lack of pressure drop).
+        """
+        meter = self._meter
+        dp_ref = p_s - p_t
+        extend = v_d > 0.0
+        if extend:
+            meter_valve = BT
+            m = meter.meter(self._a_r * v_d, dp_ref, False)
+            # The inlet PA would feed a chamber its own (trusted) sensor reads at or above p_S.
+            inlet_blocked = not cflags & _UNTRUSTED_A and not inputs.pressure_a_pa < p_s
+        else:
+            meter_valve = AT
+            m = meter.meter(-self._a_p * v_d, dp_ref, False)
+            inlet_blocked = not cflags & _UNTRUSTED_B and not inputs.pressure_b_pa < p_s
+        xi = self._ramp(state, meter_valve, m.opening)
+        ref_ma = meter.current_ma(xi)
+        follower_ma = 0.0
+        if not inlet_blocked:
+            follower_ma = meter.current_ma(min(1.0, (self._alpha if extend else self._beta) * xi))
+        if extend:
+            return follower_ma, 0.0, 0.0, ref_ma, xi, meter_valve, m.saturated, inlet_blocked
+        return 0.0, ref_ma, follower_ma, 0.0, xi, meter_valve, m.saturated, inlet_blocked
 
     def _ramp(self, state: CoreState, valve: int, target: float) -> float:
         """Rate-limit a valve that has just taken the metering role (ramp-in)."""
@@ -347,10 +476,7 @@ class Controller:
         elapsed = state.ramp_cycles + 1 if valve == state.meter_valve else 0
         if elapsed >= ramp_cycles:
             return target
-        prev_ma = state.currents_ma[valve]
-        prev_xi = (
-            0.0 if not prev_ma > self._i_open else min(1.0, (prev_ma - self._i_open) / self._span)
-        )
+        prev_xi = self._meter.opening(state.currents_ma[valve])
         step = self._ramp_step
         if target > prev_xi + step:
             return prev_xi + step

@@ -32,6 +32,9 @@ class CoreState(NamedTuple):
     crossover_left_a: int = 0  # further cycles the hold may last
     crossover_valve_b: int = -1
     crossover_left_b: int = 0
+    chamber_e2e_run: int = 0  # consecutive cycles with a rejected chamber frame (saturating)
+    restart_lock: bool = False  # after SAFE: held in O until the joystick is seen neutral
+    direction: int = 0  # valve pattern of the last cycle: +1 extending, -1 retracting, 0 none
 
 
 class StepResult(NamedTuple):

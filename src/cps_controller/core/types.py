@@ -40,7 +40,9 @@ class FaultFlag(IntFlag):
     JOYSTICK_STALE = 1 << 0
     JOYSTICK_E2E = 1 << 1
     JOYSTICK_INVALID = 1 << 2  # deflection NaN / out of range
-    SENSOR_A = 1 << 3  # chamber A: status, range, plausibility or E2E
+    # chamber A unusable: status not OK, not finite or outside the sensor range; A and B both
+    # after chamber_e2e_fault_frames consecutive rejected frames
+    SENSOR_A = 1 << 3
     SENSOR_B = 1 << 4
     CHAMBER_STALE = 1 << 5
     CHAMBER_E2E = 1 << 6
@@ -48,8 +50,10 @@ class FaultFlag(IntFlag):
     SUPPLY_E2E = 1 << 8
     FORCE_OUT_OF_BAND = 1 << 9  # load the selected state cannot hold
     METERING_SATURATED = 1 << 10  # xi capped at 1
-    NO_PRESSURE_DROP = 1 << 11  # metering dp <= 0, valve held at I_max instead of dividing
-    LATCHED = 1 << 12  # waiting for joystick neutral + enable re-press
+    # metering dp <= 0: supply-side valve closed (0 mA, the seat holds), tank-side valve fully
+    # open (I_max); never divided
+    NO_PRESSURE_DROP = 1 << 11
+    LATCHED = 1 << 12  # waiting for joystick neutral (and enable re-press when latched)
     OVERRUN = 1 << 13  # set by the runtime: consecutive overruns forced SAFE
     BUS_ERROR = 1 << 14  # set by the runtime
     CROSSOVER = 1 << 15  # both valves of one chamber open (bounded window)
@@ -67,7 +71,8 @@ class Inputs(NamedTuple):
     Ages are seconds since the last frame of that message that passed decoding and the E2E check
     (``inf`` if none ever arrived). ``*_e2e_error`` is true when a frame of that message was
     rejected since the previous cycle. Values are those of the latest accepted frame.
-    Pressures are absolute, Pa. Deflection is percent, -100..100 (positive extends).
+    Pressures are absolute, Pa. Deflection is percent, nominally -100..100 (positive extends);
+    the bus carries the signal's raw range, the core clamps to +-100 and flags beyond +-100.5.
     """
 
     cycle: int
@@ -96,6 +101,7 @@ class Outputs(NamedTuple):
 
     Currents are mA in [0, I_max]; 0 mA means the seat valve is closed and holds.
     ``metering`` is the metering valve's opening xi in [0, 1] (0 when no valve meters).
+    ``load_force_n`` is NaN when there is no estimate (chamber readings unusable).
     """
 
     current_pa_ma: float = 0.0
