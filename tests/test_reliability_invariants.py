@@ -75,11 +75,45 @@ def test_each_cycle_rule_fires_on_its_violation(cfg: CpsConfig, outputs: Outputs
 
 
 def test_a_crossover_window_allows_both_valves_of_a_chamber(cfg: CpsConfig) -> None:
-    """Both valves of chamber B open is no violation while CROSSOVER is reported."""
+    """Both valves of chamber B open is no violation while CROSSOVER is reported (I_R -> I_F:
+    PB, open the cycle before, is held while BT opens)."""
     checker = InvariantChecker(cfg)
+    assert checker.check(0, fresh(), Outputs(current_pa_ma=900.0, current_pb_ma=1600.0,
+                                             state=S.I_R))
     out = Outputs(current_pa_ma=900.0, current_pb_ma=1600.0, current_bt_ma=1600.0, state=S.I_F,
                   fault_flags=int(FaultFlag.CROSSOVER))
     assert checker.check(1, fresh(), out)
+
+
+def test_a_crossover_longer_than_its_configured_window_is_a_violation(cfg: CpsConfig) -> None:
+    """CROSSOVER reported for more cycles than crossover_ms allows (plus one) is counted."""
+    checker = InvariantChecker(cfg)
+    checker.check(0, fresh(), Outputs(current_pa_ma=900.0, current_pb_ma=1600.0, state=S.I_R))
+    out = Outputs(current_pa_ma=900.0, current_pb_ma=1600.0, current_bt_ma=1600.0, state=S.I_F,
+                  fault_flags=int(FaultFlag.CROSSOVER))
+    window = int(cfg.transitions.crossover_ms / cfg.cycle.period_ms + 1e-9) + 1
+    for k in range(1, window + 1):
+        assert checker.check(k, fresh(), out)
+    assert not checker.check(window + 1, fresh(), out)
+    assert "crossover_too_long" in checker.by_rule
+
+
+def test_a_valve_newly_opened_under_a_crossover_flag_is_a_violation(cfg: CpsConfig) -> None:
+    """The cross-over flag excuses a held valve, not one that Table 1 closes opening anew."""
+    checker = InvariantChecker(cfg)
+    checker.check(0, fresh(), Outputs(current_pa_ma=900.0, current_pb_ma=1600.0, state=S.I_R))
+    out = Outputs(current_pa_ma=900.0, current_at_ma=1600.0, current_pb_ma=1600.0, state=S.I_R,
+                  fault_flags=int(FaultFlag.CROSSOVER))
+    assert not checker.check(1, fresh(), out)
+    assert "closed_valve_energised" in checker.by_rule
+
+
+def test_fallback_opening_both_coupled_pairs_is_a_violation(cfg: CpsConfig) -> None:
+    """FALLBACK meters PA+BT (extend) or PB+AT (retract); a valve of each pair at once is not."""
+    checker = InvariantChecker(cfg)
+    out = Outputs(current_pa_ma=700.0, current_pb_ma=700.0, state=S.FALLBACK)
+    assert not checker.check(1, fresh(), out)
+    assert "fallback_pattern" in checker.by_rule
 
 
 def status_cycles(n: int, cfg: CpsConfig) -> Iterator[int]:

@@ -116,3 +116,13 @@ def test_golden_log_with_another_parameter_differs(tmp_path: Path) -> None:
     """A golden log replayed with another dither amplitude differs (exit 1)."""
     status, _ = run(GOLDEN_LOGS[0], tmp_path, "--compare", "--set", "dither.amplitude_ma=10")
     assert status == 1
+
+
+def test_a_rerun_that_violates_an_invariant_exits_1(tmp_path: Path, stand_in: None) -> None:
+    """A what-if whose controller commands more than I_max makes replay exit 1 and name it."""
+    log = tmp_path / "run.blf"
+    record_log(log, config(), cycles=300, gain_ma=8.0)
+    # dither 500 mA -> stand-in gain 66.7 mA/% -> 60 % deflection asks ~4500 mA > I_max
+    status, summary = run(log, tmp_path, "--set", "dither.amplitude_ma=500")
+    assert status == 1
+    assert summary["invariant_violations"] > 0

@@ -64,6 +64,14 @@ class InvariantChecker:
         self._i_max_ma = cfg.valves.max_current_ma
         self._joystick_timeout_s = cfg.timeouts.joystick_s
         period_ns = cfg.cycle.period_ns
+        # The core holds the old valve for floor(crossover_ms / period) cycles; one more cycle
+        # of slack for the cycle in which the window is reported closing.
+        self._max_crossover_cycles = (
+            math.floor(cfg.transitions.crossover_ms * 1e6 / period_ns + 1e-9) + 1
+            if cfg.transitions.enabled else 0
+        )
+        self._crossover_run = 0
+        self._previous_currents: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         status_ns = round(cfg.can.status_period_ms * 1e6)
         self._status_min_gap = max(1, status_ns // period_ns)
         self._status_max_gap = max(1, -(-status_ns // period_ns))
@@ -170,14 +178,31 @@ class InvariantChecker:
         if not crossover and ((pa and at) or (pb and bt)):
             self._violate(cycle, "chamber_short_circuit",
                           f"PA/AT/PB/BT = {currents} mA without a reported cross-over")
+        if crossover:
+            self._crossover_run += 1
+            if self._crossover_run > self._max_crossover_cycles:
+                self._violate(cycle, "crossover_too_long",
+                              f"cross-over reported for {self._crossover_run} cycles, at most "
+                              f"{self._max_crossover_cycles} allowed")
+        else:
+            self._crossover_run = 0
         closed = CLOSED_IN_STATE.get(outputs.state)
+        previous = self._previous_currents
         if closed is None:
             self._violate(cycle, "unknown_state", f"state = {outputs.state!r}")
-        elif not crossover:
-            for name, must_close, current in zip(VALVES, closed, currents, strict=True):
-                if must_close and current != 0.0:
+        else:
+            for name, must_close, current, before_ma in zip(VALVES, closed, currents, previous,
+                                                            strict=True):
+                # Outside a cross-over a closed valve is at 0 mA; inside one it may only be a
+                # valve held from the cycle before, never one that newly opens.
+                if must_close and current != 0.0 and (not crossover or before_ma == 0.0):
                     self._violate(cycle, "closed_valve_energised",
-                                  f"{name} = {current} mA in state {outputs.state.name}")
+                                  f"{name} = {current} mA in state {outputs.state.name}"
+                                  + (" (newly opened during a cross-over)" if crossover else ""))
+        if outputs.state is ControlState.FALLBACK and not crossover and (pa or bt) and (at or pb):
+            self._violate(cycle, "fallback_pattern",
+                          f"PA/AT/PB/BT = {currents} mA: FALLBACK meters PA+BT or PB+AT, not both")
+        self._previous_currents = currents
         deflection = inputs.deflection_percent
         joystick_ok = (
             inputs.enable

@@ -3,7 +3,8 @@
 Offline (default): ``replay LOG --config FILE [--set k=v ...] [--output OUT] [--summary S.json]
 [--compare]``. Live: ``replay LOG --realtime --interface X --channel Y [--speed F] [--loop N]
 [--filter IDS]``. Exit status: 0 done (and identical with ``--compare``), 1 ``--compare`` found a
-difference, 2 bad input (config, unreadable log: after writing what was produced so far).
+difference or the re-run violated a safety invariant (see invariants.py; the summary names the
+rule), 2 bad input (config, unreadable log: after writing what was produced so far).
 """
 
 from __future__ import annotations
@@ -83,14 +84,20 @@ def run_replay(args: argparse.Namespace) -> int:
     if error is not None:
         print(f"cps-controller replay: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    status = EXIT_OK
     if args.compare:
         assert result.compare is not None
         if result.compare.verdict == "nothing_to_compare":
             print(f"cps-controller replay: error: {args.log}: --compare: the log holds no "
                   "recorded controller outputs of this contract", file=sys.stderr)
             return EXIT_BAD_INPUT
-        return EXIT_OK if result.compare.identical else EXIT_DIFFERENT
-    return EXIT_OK
+        status = EXIT_OK if result.compare.identical else EXIT_DIFFERENT
+    if result.invariant_violations:
+        print(f"cps-controller replay: {args.log}: the re-run violated a safety invariant "
+              f"{result.invariant_violations} times (first: {result.invariant_examples[:1]})",
+              file=sys.stderr)
+        status = EXIT_DIFFERENT
+    return status
 
 
 def _discard(_msg: object) -> None:

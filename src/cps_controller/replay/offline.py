@@ -77,6 +77,7 @@ class ReplayParts:
 
     ``ids`` maps an 11-bit ID to ``(group, message name)`` for the contract's messages;
     ``receiver(group)`` makes a fresh decoder for a group (recorded and re-run outputs).
+    ``cfg`` enables the safety invariant checker on every re-run cycle (None: no checker).
     """
 
     period_s: float
@@ -87,6 +88,7 @@ class ReplayParts:
     ids: dict[int, tuple[str, str]]
     receiver: Callable[[str], ReceiverLike]
     port_counters: Callable[[], dict[str, int]] = dict
+    cfg: CpsConfig | None = None
 
 
 @dataclass
@@ -163,9 +165,9 @@ class OfflineReplay:
                  strict_invariants: bool = False) -> None:
         self.parts = parts
         self.strict_invariants = strict_invariants
-        cfg = getattr(parts.controller, "cfg", None)
+        cfg = parts.cfg
         self.checker: InvariantChecker | None = None
-        if isinstance(cfg, CpsConfig):
+        if cfg is not None:
             outputs = {frame_id: group for frame_id, (group, _name) in parts.ids.items()
                        if group in OUTPUT_GROUPS}
             status_ids = [i for i, g in outputs.items() if g == "status"]

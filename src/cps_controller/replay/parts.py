@@ -38,4 +38,5 @@ def build_parts(cfg: CpsConfig) -> ReplayParts:
         ids=ids,
         receiver=contract.receiver,
         port_counters=counters,
+        cfg=cfg,
     )
