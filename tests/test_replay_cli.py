@@ -74,14 +74,12 @@ def test_the_summary_has_every_documented_field(tmp_path: Path, stand_in: None) 
 
 
 def test_mf4_output_without_asammdf_names_the_extra(tmp_path: Path, stand_in: None,
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
+                                                    capsys: pytest.CaptureFixture[str],
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     """Writing .mf4 without asammdf fails with exit 2 naming the mf4 extra."""
-    pytest.importorskip("cps_controller.canio.port")
-    try:
-        importlib.import_module("asammdf")
-        pytest.skip("asammdf installed")
-    except ImportError:
-        pass
+    import sys
+
+    monkeypatch.setitem(sys.modules, "asammdf", None)  # import asammdf -> ImportError
     log = tmp_path / "run.asc"
     record_log(log, config(), cycles=5)
     status = cli.main(["replay", str(log), "--config", str(CONFIG), "--output",
@@ -126,3 +124,15 @@ def test_a_rerun_that_violates_an_invariant_exits_1(tmp_path: Path, stand_in: No
     status, summary = run(log, tmp_path, "--set", "dither.amplitude_ma=500")
     assert status == 1
     assert summary["invariant_violations"] > 0
+
+
+def test_mf4_round_trip_with_the_extra(tmp_path: Path) -> None:
+    """With asammdf, a replay writes .mf4 and that file replays again (reader closed cleanly)."""
+    pytest.importorskip("asammdf")
+    first = tmp_path / "out.mf4"
+    status = cli.main(["replay", str(GOLDEN / "joystick_loss" / "traffic.blf"), "--config",
+                       str(CONFIG), "--output", str(first)])
+    assert status == 0 and first.stat().st_size > 0
+    status, summary = run(first, tmp_path)
+    assert status == 0
+    assert summary["frames_read"] > 0

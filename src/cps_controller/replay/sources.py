@@ -288,7 +288,8 @@ class LogSource:
         if self._raw is not None:
             self._raw.close()
         elif self._reader is not None and self.suffix == ".mf4":
-            self._reader.stop()
+            reader, self._reader = self._reader, None
+            reader.stop()  # python-can's MF4Reader.stop() fails when called twice
 
 
 def _reason(err: BaseException) -> str:
