@@ -167,7 +167,50 @@ class InvariantChecker:
         self._counters[name] = current
 
     def check(self, cycle: int, inputs: Inputs, outputs: Outputs) -> bool:
-        """Check one cycle; True when every invariant holds."""
+        """Check one cycle; True when every invariant holds.
+
+        A straight-line pass decides whether every invariant holds (the common case) and
+        then only updates the checker's memory; anything doubtful goes through
+        :meth:`_check_full`, which states each rule and reports what broke. Both passes apply
+        the same rules, so the verdicts and reports are those of the full pass alone.
+        """
+        c0, c1, c2, c3 = outputs[0], outputs[1], outputs[2], outputs[3]
+        i_max = self._i_max_ma
+        # Chained comparisons are False for NaN, and I_max is finite: this is the range rule.
+        if not (0.0 <= c0 <= i_max and 0.0 <= c1 <= i_max and 0.0 <= c2 <= i_max
+                and 0.0 <= c3 <= i_max):
+            return self._check_full(cycle, inputs, outputs)
+        # Currents are >= 0 here, so "!= 0" and "> 0" agree.
+        pa, at, pb, bt = c0 > 0.0, c1 > 0.0, c2 > 0.0, c3 > 0.0
+        crossover = outputs.fault_flags & _CROSSOVER
+        if crossover:
+            if self._crossover_run + 1 > self._max_crossover_cycles:
+                return self._check_full(cycle, inputs, outputs)
+        elif (pa and at) or (pb and bt):
+            return self._check_full(cycle, inputs, outputs)
+        state = outputs.state
+        closed = CLOSED_IN_STATE.get(state)
+        if closed is None:
+            return self._check_full(cycle, inputs, outputs)
+        previous = self._previous_currents
+        if ((closed[0] and pa and (not crossover or previous[0] == 0.0))
+                or (closed[1] and at and (not crossover or previous[1] == 0.0))
+                or (closed[2] and pb and (not crossover or previous[2] == 0.0))
+                or (closed[3] and bt and (not crossover or previous[3] == 0.0))
+                or (state is ControlState.FALLBACK and not crossover and (pa or bt)
+                    and (at or pb))):
+            return self._check_full(cycle, inputs, outputs)
+        if pa or at or pb or bt:
+            deflection = inputs.deflection_percent
+            if not (inputs.enable and inputs.joystick_age_s <= self._joystick_timeout_s
+                    and -DEFLECTION_VALID_PERCENT <= deflection <= DEFLECTION_VALID_PERCENT):
+                return self._check_full(cycle, inputs, outputs)
+        self._crossover_run = self._crossover_run + 1 if crossover else 0
+        self._previous_currents = (c0, c1, c2, c3)
+        return True
+
+    def _check_full(self, cycle: int, inputs: Inputs, outputs: Outputs) -> bool:
+        """Every rule stated one by one, each violation reported (see :meth:`check`)."""
         before = self.violation_count
         currents = outputs.currents_ma()
         for name, current in zip(VALVES, currents, strict=True):

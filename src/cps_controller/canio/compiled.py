@@ -52,29 +52,21 @@ def _to_physical_expression(name: str, sig: SignalCodec) -> str:
     return expression
 
 
-def compile_encoder(
-    roles: Sequence[tuple[str, SignalCodec]], fixed_little: int, fixed_big: int, length: int
-) -> Compiled:
-    """``encode(values) -> int``: the payload (little-endian integer) without counter and CRC.
-
-    Each role's value is taken from ``values`` (missing or NaN -> the signal's default),
-    clamped to the signal's physical range and rounded to raw. A non-numeric value raises
-    TypeError; the caller falls back to a sanitising path.
-    """
+def _encoder_body(
+    roles: Sequence[tuple[str, SignalCodec]], fixed_little: int, fixed_big: int, length: int,
+    fetch: Callable[[int, str, str], str],
+) -> list[str]:
+    # ``fetch(index, role, default)`` is the expression that yields one role's value.
     has_big = fixed_big != 0 or any(not sig.little_endian for _, sig in roles)
-    lines = [
-        "def encode(values):",
-        "    get = values.get",
-        f"    little = {fixed_little}",
-    ]
+    lines = [f"    little = {fixed_little}"]
     if has_big:
         lines.append(f"    big = {fixed_big}")
-    for role, sig in roles:
+    for index, (role, sig) in enumerate(roles):
         default = _literal(sig.to_physical(sig.raw_default))
         low, high = _literal(sig.low), _literal(sig.high)
         target = "little" if sig.little_endian else "big"
         lines += [
-            f"    v = get({role!r}, {default})",
+            f"    v = {fetch(index, role, default)}",
             "    if v != v:",
             f"        v = {default}",
             f"    elif v < {low}:",
@@ -86,25 +78,58 @@ def compile_encoder(
     if has_big:
         lines.append(f"    little |= int.from_bytes(big.to_bytes({length}, 'big'), 'little')")
     lines.append("    return little")
+    return lines
+
+
+def compile_encoder(
+    roles: Sequence[tuple[str, SignalCodec]], fixed_little: int, fixed_big: int, length: int
+) -> Compiled:
+    """``encode(values) -> int``: the payload (little-endian integer) without counter and CRC.
+
+    Each role's value is taken from ``values`` (missing or NaN -> the signal's default),
+    clamped to the signal's physical range and rounded to raw. A non-numeric value raises
+    TypeError; the caller falls back to a sanitising path.
+    """
+    lines = ["def encode(values):", "    get = values.get"]
+    lines += _encoder_body(roles, fixed_little, fixed_big, length,
+                           lambda _index, role, default: f"get({role!r}, {default})")
     return _build("encode", lines)
 
 
-def compile_decoder(roles: Sequence[tuple[str, SignalCodec]]) -> Compiled:
+def compile_positional_encoder(
+    roles: Sequence[tuple[str, SignalCodec]], fixed_little: int, fixed_big: int, length: int
+) -> Compiled:
+    """``encode(v0, v1, ...) -> int``: as :func:`compile_encoder`, values in ``roles`` order.
+
+    Same arithmetic, clamping and NaN rule as the mapping encoder (so the same payload for the
+    same values); no dictionary is built or searched per frame.
+    """
+    params = ", ".join(f"v{index}" for index in range(len(roles)))
+    lines = [f"def encode({params}):"]
+    lines += _encoder_body(roles, fixed_little, fixed_big, length,
+                           lambda index, _role, _default: f"v{index}")
+    return _build("encode", lines)
+
+
+def compile_decoder(
+    roles: Sequence[tuple[str, SignalCodec]], result: str = "dict"
+) -> Compiled:
     """``decode(little, big) -> dict | int``: values by role, or the index of the first role
     whose raw value is outside the DBC range. ``little``/``big`` are the payload read as
-    little-/big-endian integers (``big`` only matters for Motorola signals)."""
+    little-/big-endian integers (``big`` only matters for Motorola signals).
+
+    ``result`` chooses what an in-range payload returns: ``"dict"`` (values by role),
+    ``"tuple"`` (values in ``roles`` order) or ``"check"`` (-1, nothing decoded: for frames
+    that are checked and counted but whose values nobody reads).
+    """
+    if result not in ("dict", "tuple", "check"):
+        raise ValueError(f"result = {result!r}: expected 'dict', 'tuple' or 'check'")
     lines = ["def decode(little, big):"]
     names = []
     for index, (_, sig) in enumerate(roles):
         name = f"r{index}"
         names.append(name)
         source = "little" if sig.little_endian else "big"
-        lines.append(f"    {name} = ({source} >> {sig.shift}) & {sig.mask}")
-        if sig.signed:
-            lines += [
-                f"    if {name} >= {sig.sign_threshold}:",
-                f"        {name} -= {sig.full_range}",
-            ]
         bits_low = -(sig.full_range >> 1) if sig.signed else 0
         bits_high = (sig.full_range >> 1) - 1 if sig.signed else sig.full_range - 1
         checks = []
@@ -112,11 +137,27 @@ def compile_decoder(roles: Sequence[tuple[str, SignalCodec]]) -> Compiled:
             checks.append(f"{name} < {sig.raw_low}")
         if sig.raw_high < bits_high:
             checks.append(f"{name} > {sig.raw_high}")
+        if result == "check" and not checks:
+            continue  # every raw value is in range and nobody reads it: skip the extraction
+        lines.append(f"    {name} = ({source} >> {sig.shift}) & {sig.mask}")
+        if sig.signed:
+            lines += [
+                f"    if {name} >= {sig.sign_threshold}:",
+                f"        {name} -= {sig.full_range}",
+            ]
         if checks:
             lines += [f"    if {' or '.join(checks)}:", f"        return {index}"]
+    if result == "check":
+        lines.append("    return -1")
+        return _build("decode", lines)
+    physical = [_to_physical_expression(name, sig)
+                for (_, sig), name in zip(roles, names, strict=True)]
+    if result == "tuple":
+        lines.append(f"    return ({', '.join(physical)},)")
+        return _build("decode", lines)
     items = ", ".join(
-        f"{role!r}: {_to_physical_expression(name, sig)}"
-        for (role, sig), name in zip(roles, names, strict=True)
+        f"{role!r}: {expression}"
+        for (role, _), expression in zip(roles, physical, strict=True)
     )
     lines.append(f"    return {{{items}}}")
     return _build("decode", lines)

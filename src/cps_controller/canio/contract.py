@@ -34,7 +34,11 @@ import cantools
 
 from cps_controller.canio import e2e
 from cps_controller.canio.codec import MessageCodec, SignalCodec, build_message
-from cps_controller.canio.compiled import compile_decoder, compile_encoder
+from cps_controller.canio.compiled import (
+    compile_decoder,
+    compile_encoder,
+    compile_positional_encoder,
+)
 from cps_controller.canio.frame import Frame
 from cps_controller.config import DEFAULT_ROLES, CpsConfig
 from cps_controller.errors import ContractError
@@ -131,6 +135,10 @@ class FrameSender:
             [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
         )
         self._encode = self._encoder.function
+        self._positional = compile_positional_encoder(
+            [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
+        )
+        self._encode_positional = self._positional.function
 
     @property
     def counter(self) -> int:
@@ -159,6 +167,24 @@ class FrameSender:
             data=self.payload(values),
             check=False,
         )
+
+    def frame_of(self, timestamp_s: float, *values: float) -> can.Message:
+        """As :meth:`frame`, values given positionally in :attr:`roles` order (no dict).
+
+        Same payload as ``frame(dict(zip(roles, values)))``; a hot path's way to send.
+        """
+        try:
+            word: int = self._encode_positional(*values)
+        except (TypeError, ValueError, OverflowError):
+            word = self._encode(self._sanitised(dict(zip(self.roles, values, strict=False))))
+        counter = self._counter = (self._counter + 1) & e2e.COUNTER_MASK
+        if self._e2e:
+            word |= counter << e2e.COUNTER_SHIFT
+            word |= e2e.e2e_crc_of_word(self._id_state, word)
+        # Positional arguments of can.Message: timestamp, arbitration_id, is_extended_id,
+        # is_remote_frame, is_error_frame, channel, dlc, data (check stays False).
+        return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
+                     self._length, word.to_bytes(self._length, "little"))
 
     def _sanitised(self, values: Mapping[str, Any]) -> dict[str, float]:
         # Slow path for non-numeric input: anything float() refuses becomes NaN -> default.
@@ -201,8 +227,11 @@ class FrameReceiver:
         self._last_time_s: float | None = None
         self._has_big = any(not b.signal.little_endian for b in roles)
         self._bindings = tuple(roles)
-        self._decoder = compile_decoder([(b.role, b.signal) for b in roles])
+        pairs = [(b.role, b.signal) for b in roles]
+        self._decoder = compile_decoder(pairs)
         self._decode = self._decoder.function
+        self._decode_tuple = compile_decoder(pairs, "tuple").function
+        self._range_check = compile_decoder(pairs, "check").function
         self._signal_names = {b.role: f"{codec.name}.{b.signal.name}" for b in roles}
 
     def _out_of_range(self, index: int, word: int, big: int) -> Rejected:
@@ -221,8 +250,8 @@ class FrameReceiver:
         """Forget the counter history: the next frame resynchronises."""
         self._last_time_s = None
 
-    def accept(self, msg: can.Message, time_s: float) -> Accepted | Rejected:
-        """Check and decode ``msg`` seen at ``time_s`` (s, the shell's clock)."""
+    def _check(self, msg: can.Message, time_s: float) -> int | Rejected:
+        """DLC, CRC and alive-counter checks; the payload as a little-endian int if they pass."""
         data = msg.data
         if msg.dlc != self._length:
             return Rejected(
@@ -238,7 +267,6 @@ class FrameReceiver:
             word = int.from_bytes(data, "little")
         except TypeError:
             return Rejected(RejectReason.DECODE_ERROR, f"{self.codec.name}: no payload")
-        counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
         if self._check_e2e:
             if word & 0xFF != e2e.e2e_crc_of_word(self._id_state, word):
                 return Rejected(
@@ -246,6 +274,7 @@ class FrameReceiver:
                     f"{self.codec.name}: CRC 0x{word & 0xFF:02X}, expected "
                     f"0x{e2e.e2e_crc_of_word(self._id_state, word):02X}",
                 )
+            counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
             last_time_s = self._last_time_s
             previous = self._last_counter
             self._last_counter = counter
@@ -263,11 +292,51 @@ class FrameReceiver:
                         f"{self.codec.name}: alive counter {previous} -> {counter} "
                         f"(+{step} > {self.max_counter_jump})",
                     )
-        big = int.from_bytes(data, "big") if self._has_big else 0
+        return word
+
+    def _big(self, word: int) -> int:
+        # Motorola signals read the payload as a big-endian integer.
+        return int.from_bytes(word.to_bytes(self._length, "little"), "big") if self._has_big else 0
+
+    def accept(self, msg: can.Message, time_s: float) -> Accepted | Rejected:
+        """Check and decode ``msg`` seen at ``time_s`` (s, the shell's clock)."""
+        word = self._check(msg, time_s)
+        if type(word) is not int:
+            return word  # type: ignore[return-value]  # a Rejected
+        big = self._big(word) if self._has_big else 0
         values = self._decode(word, big)
         if type(values) is int:
             return self._out_of_range(values, word, big)
-        return Accepted(values, counter)
+        return Accepted(values, (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK)
+
+    def accept_tuple(self, msg: can.Message, time_s: float) -> tuple[float, ...] | Rejected:
+        """As :meth:`accept`, the values in :attr:`roles` order (no dict built)."""
+        word = self._check(msg, time_s)
+        if type(word) is not int:
+            return word  # type: ignore[return-value]  # a Rejected
+        big = self._big(word) if self._has_big else 0
+        values = self._decode_tuple(word, big)
+        if type(values) is int:
+            return self._out_of_range(values, word, big)
+        result: tuple[float, ...] = values
+        return result
+
+    def accept_word(self, msg: can.Message, time_s: float) -> int | Rejected:
+        """Every check of :meth:`accept`, range included, but nothing decoded: the payload
+        (little-endian int) for :meth:`values_of_word`, for frames that are only counted."""
+        word = self._check(msg, time_s)
+        if type(word) is not int:
+            return word  # a Rejected
+        big = self._big(word) if self._has_big else 0
+        index = self._range_check(word, big)
+        if index >= 0:
+            return self._out_of_range(index, word, big)
+        return word
+
+    def values_of_word(self, word: int) -> dict[str, float]:
+        """Values by role of a payload that :meth:`accept_word` passed."""
+        values: dict[str, float] = self._decode(word, self._big(word))
+        return values
 
 
 class Contract:

@@ -16,13 +16,14 @@ import can
 from cps_controller.canio.contract import (
     GROUPS,
     OUTPUT_GROUPS,
-    Accepted,
     Contract,
     FrameReceiver,
+    Rejected,
     RejectReason,
 )
 from cps_controller.config import BAR_TO_PA, KN_TO_N, CpsConfig
 from cps_controller.core.types import INF, Inputs, Outputs, SensorStatus
+from cps_controller.errors import ContractError
 
 _INPUT_GROUPS: tuple[str, ...] = ("joystick", "chamber", "supply")
 
@@ -77,15 +78,32 @@ class InputPort:
         self.counters = PortCounters()
         self._receivers: dict[int, FrameReceiver] = {}
         self._own_ids: set[int] = set()
+        # Per received frame ID: (receiver, slot, group). Slots index the per-group lists
+        # below (joystick, chamber, supply, position), so a frame costs no dict building.
+        self._dispatch: dict[int, tuple[FrameReceiver, int, str]] = {}
+        self._slot_of: dict[str, int] = {}
         for group in GROUPS:
             codec = contract.message(group)
             if group in OUTPUT_GROUPS:
                 self._own_ids.add(codec.frame_id)
             else:
-                self._receivers[codec.frame_id] = contract.receiver(group)
-        self._values: dict[str, dict[str, float]] = {group: {} for group in GROUPS}
-        self._time_s: dict[str, float] = {}
-        self._rejected_since: dict[str, bool] = dict.fromkeys(GROUPS, False)
+                receiver = contract.receiver(group)
+                self._receivers[codec.frame_id] = receiver
+                slot = self._slot_of[group] = len(self._slot_of)
+                self._dispatch[codec.frame_id] = (receiver, slot, group)
+        self._groups: tuple[str, ...] = tuple(self._slot_of)
+        self._joystick = self._slot_of["joystick"]
+        self._chamber = self._slot_of["chamber"]
+        self._supply = self._slot_of["supply"]
+        self._position = self._slot_of["position"]
+        # Latest accepted values per slot in the group's role order (None before the first);
+        # the position slot keeps the checked payload word instead: nobody reads the values
+        # every cycle, so they are decoded only when asked for (:meth:`latest`).
+        self._latest: list[tuple[float, ...] | int | None] = [None] * len(self._groups)
+        self._time_s: list[float | None] = [None] * len(self._groups)
+        self._rejected_since: list[bool] = [False] * len(self._groups)
+        self._receiver_of_slot = [self._receivers[contract.message(g).frame_id]
+                                  for g in self._groups]
 
     def feed(self, msg: can.Message, time_s: float) -> None:
         """Take one received frame seen at ``time_s`` (s, the shell's clock). Never raises."""
@@ -103,62 +121,98 @@ class InputPort:
             counters.extended_id += 1
             return
         arbitration_id = msg.arbitration_id
-        receiver = self._receivers.get(arbitration_id)
-        if receiver is None:
+        entry = self._dispatch.get(arbitration_id)
+        if entry is None:
             if arbitration_id in self._own_ids:
                 counters.own_output += 1
             else:
                 counters.unknown_id += 1
             return
-        result = receiver.accept(msg, time_s)
-        group = receiver.group
-        if type(result) is Accepted:
-            counters.accepted[group] += 1
-            self._values[group] = result.values
-            self._time_s[group] = time_s
+        receiver, slot, group = entry
+        result: tuple[float, ...] | int | Rejected
+        if slot == self._position:
+            result = receiver.accept_word(msg, time_s)  # checked and counted, not decoded
         else:
-            reason = result.reason.value  # type: ignore[union-attr]
+            result = receiver.accept_tuple(msg, time_s)
+        if type(result) is Rejected:
+            reason = result.reason.value
             setattr(counters, reason, getattr(counters, reason) + 1)
-            self._rejected_since[group] = True
+            self._rejected_since[slot] = True
+        else:
+            counters.accepted[group] += 1
+            self._latest[slot] = result  # type: ignore[assignment]
+            self._time_s[slot] = time_s
 
     def age_s(self, group: str, time_s: float) -> float:
         """Seconds since the last accepted frame of ``group`` (inf if none)."""
-        last = self._time_s.get(group)
+        slot = self._slot_of.get(group)
+        last = None if slot is None else self._time_s[slot]
         return INF if last is None else time_s - last
 
     def latest(self, group: str) -> dict[str, float]:
         """Values by role of the latest accepted frame of ``group`` (empty if none)."""
-        return self._values[group]
+        slot = self._slot_of.get(group)
+        latest = None if slot is None else self._latest[slot]
+        if latest is None or slot is None:
+            return {}
+        receiver = self._receiver_of_slot[slot]
+        if type(latest) is int:
+            return receiver.values_of_word(latest)
+        assert isinstance(latest, tuple)
+        return dict(zip(receiver.roles, latest, strict=True))
 
     def snapshot(self, cycle: int, time_s: float) -> Inputs:
         """The core's inputs at ``time_s``; clears the per-cycle rejection flags. Never raises."""
-        joystick = self._values["joystick"]
-        chamber = self._values["chamber"]
-        supply = self._values["supply"]
+        latest = self._latest
+        times = self._time_s
         rejected = self._rejected_since
-        inputs = Inputs(
-            cycle=cycle,
-            time_s=time_s,
-            deflection_percent=joystick.get("deflection", 0.0),
-            enable=joystick.get("enable", 0.0) >= 0.5,
-            joystick_age_s=self.age_s("joystick", time_s),
-            joystick_e2e_error=rejected["joystick"],
-            pressure_a_pa=_pa(chamber.get("pressure_a")),
-            pressure_b_pa=_pa(chamber.get("pressure_b")),
-            status_a=_status(chamber.get("status_a")),
-            status_b=_status(chamber.get("status_b")),
-            chamber_age_s=self.age_s("chamber", time_s),
-            chamber_e2e_error=rejected["chamber"],
-            pressure_s_pa=_pa(supply.get("pressure_s")),
-            pressure_t_pa=_pa(supply.get("pressure_t")),
-            status_s=_status(supply.get("status_s")),
-            status_t=_status(supply.get("status_t")),
-            supply_age_s=self.age_s("supply", time_s),
-            supply_e2e_error=rejected["supply"],
-        )
-        for group in rejected:
-            rejected[group] = False
+        joystick = latest[self._joystick]
+        chamber = latest[self._chamber]
+        supply = latest[self._supply]
+        if joystick is None:
+            deflection, enable = 0.0, False
+        else:
+            deflection = joystick[0]  # type: ignore[index]
+            enable = joystick[1] >= 0.5  # type: ignore[index]
+        if chamber is None:
+            pa = pb = _NAN
+            sa = sb = _NOT_AVAILABLE
+        else:
+            pa = chamber[0] * BAR_TO_PA  # type: ignore[index]
+            pb = chamber[1] * BAR_TO_PA  # type: ignore[index]
+            sa = int(chamber[2])  # type: ignore[index]
+            sb = int(chamber[3])  # type: ignore[index]
+        if supply is None:
+            ps = pt = _NAN
+            ss = st = _NOT_AVAILABLE
+        else:
+            ps = supply[0] * BAR_TO_PA  # type: ignore[index]
+            pt = supply[1] * BAR_TO_PA  # type: ignore[index]
+            ss = int(supply[2])  # type: ignore[index]
+            st = int(supply[3])  # type: ignore[index]
+        t_j = times[self._joystick]
+        t_c = times[self._chamber]
+        t_s = times[self._supply]
+        j, c, s = self._joystick, self._chamber, self._supply
+        # Positional construction (field order of Inputs): a NamedTuple built by keyword costs
+        # about twice as much, and this runs every cycle.
+        inputs: Inputs = _new_tuple(Inputs, (
+            cycle, time_s, deflection, enable,
+            INF if t_j is None else time_s - t_j, rejected[j],
+            pa, pb, sa, sb,
+            INF if t_c is None else time_s - t_c, rejected[c],
+            ps, pt, ss, st,
+            INF if t_s is None else time_s - t_s, rejected[s],
+            0,
+        ))
+        for index in range(len(rejected)):
+            rejected[index] = False
         return inputs
+
+
+_NAN = math.nan
+_NOT_AVAILABLE = int(SensorStatus.NOT_AVAILABLE)
+_new_tuple = tuple.__new__
 
 
 def _pa(value_bar: float | None) -> float:
@@ -176,17 +230,16 @@ class OutputPort:
         self.contract = contract
         self._currents = contract.sender("currents")
         self._status = contract.sender("status")
+        if self._currents.roles != GROUPS["currents"] or self._status.roles != GROUPS["status"]:
+            raise ContractError("output port: sender roles are not in the contract's order")
+        self._currents_frame = self._currents.frame_of
 
     def currents_frame(self, outputs: Outputs, timestamp_s: float = 0.0) -> can.Message:
         """The four solenoid currents (mA), E2E-protected."""
-        return self._currents.frame(
-            {
-                "current_pa": outputs.current_pa_ma,
-                "current_at": outputs.current_at_ma,
-                "current_pb": outputs.current_pb_ma,
-                "current_bt": outputs.current_bt_ma,
-            },
-            timestamp_s,
+        # Positionally in the group's role order (PA, AT, PB, BT): no dict per frame.
+        return self._currents_frame(
+            timestamp_s, outputs.current_pa_ma, outputs.current_at_ma, outputs.current_pb_ma,
+            outputs.current_bt_ma,
         )
 
     def status_frame(
@@ -198,13 +251,6 @@ class OutputPort:
             flags = float(int(outputs.fault_flags) & 0xFFFF)
         except (TypeError, ValueError, OverflowError):
             state, flags = math.nan, math.nan
-        return self._status.frame(
-            {
-                "state": state,
-                "fault_flags": flags,
-                "load_force": outputs.load_force_n / KN_TO_N,
-                "metering": outputs.metering,
-                "overruns": overruns,
-            },
-            timestamp_s,
+        return self._status.frame_of(
+            timestamp_s, state, flags, outputs.load_force_n / KN_TO_N, outputs.metering, overruns
         )

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.canio.contract import Contract, Rejected
 from cps_controller.config import BAR_TO_PA, CpsConfig
 from cps_controller.errors import ConfigError
 from cps_controller.plant.faults import PlantFaults
@@ -78,6 +78,13 @@ class PlantNode:
         self._chamber = contract.sender("chamber")
         self._supply = contract.sender("supply")
         self._position = contract.sender("position")
+        if (self._chamber.roles != ("pressure_a", "pressure_b", "status_a", "status_b")
+                or self._position.roles != ("position", "velocity")
+                or self._currents_rx.roles != ("current_pa", "current_at", "current_pb",
+                                               "current_bt")):
+            raise ConfigError("plant node: contract roles not in the expected order")
+        self._chamber_frame = self._chamber.frame_of
+        self._position_frame = self._position.frame_of
         self._next_supply_s = 0.0
         self._last_valid_s: float | None = None
         self._commanded: Currents = _OFF
@@ -94,10 +101,10 @@ class PlantNode:
         if msg.arbitration_id != self._currents_id or msg.is_extended_id:
             self.counters.other_frames += 1
             return
-        result = self._currents_rx.accept(msg, time_s)
-        if isinstance(result, Accepted):
-            v = result.values
-            self._commanded = (v["current_pa"], v["current_at"], v["current_pb"], v["current_bt"])
+        # Values come in the group's role order: (PA, AT, PB, BT), the drivers' order.
+        result = self._currents_rx.accept_tuple(msg, time_s)
+        if type(result) is not Rejected:
+            self._commanded = result  # type: ignore[assignment]
             self._last_valid_s = time_s
             self.counters.currents_accepted += 1
         else:
@@ -149,11 +156,19 @@ class PlantNode:
         p = self.plant
         if self.faults is not None:
             self.faults.advance(time_s)
+        sensor_faults = self.sensor_faults
+        if self.faults is None and (not sensor_faults or sensor_faults[0].t_s > time_s + _EPS_S):
+            # No fault acts on the reading: the values of _chamber_values, sent positionally
+            # (role order pressure_a, pressure_b, status_a, status_b; same noise draws, A first).
+            chamber = self._chamber_frame(
+                time_s, self._pressure_bar(p.pressure_a_pa), self._pressure_bar(p.pressure_b_pa),
+                STATUS_OK, STATUS_OK,
+            )
+        else:
+            chamber = self._chamber.frame(self._chamber_values(time_s), time_s)
         frames = [
-            self._chamber.frame(self._chamber_values(time_s), time_s),
-            self._position.frame(
-                {"position": p.position_m * 1e3, "velocity": p.velocity_m_s * 1e3}, time_s
-            ),
+            chamber,
+            self._position_frame(time_s, p.position_m * 1e3, p.velocity_m_s * 1e3),
         ]
         if time_s + _EPS_S >= self._next_supply_s:
             while self._next_supply_s <= time_s + _EPS_S:
