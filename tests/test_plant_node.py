@@ -120,3 +120,16 @@ def test_sensor_fault_modes_error_stuck_and_out_of_range() -> None:
         faults=[SensorFaultEvent(kind="sensor_fault", t_s=0.0, chamber="a", mode="out_of_range")]
     )
     assert decode(contract, "chamber", node.sense(0.0)[0])["pressure_a"] == 500.0
+
+
+def test_error_remote_and_fd_frames_with_the_currents_id_are_not_commands() -> None:
+    """An error, remote or FD frame carrying the currents ID and a valid payload is ignored."""
+    _, contract, node = setup()
+    tx = contract.sender("currents")
+    for k, kind in enumerate(("is_error_frame", "is_remote_frame", "is_fd")):
+        msg = tx.frame({"current_pa": 1500, "current_at": 0, "current_pb": 1500,
+                        "current_bt": 0}, k * DT)
+        setattr(msg, kind, True)
+        node.on_frame(msg, k * DT)
+    assert node.currents_at(2 * DT) == (0.0, 0.0, 0.0, 0.0)
+    assert node.counters.currents_accepted == 0

@@ -295,3 +295,24 @@ def test_frames_of_ids_not_declared_as_outputs_are_not_counter_checked() -> None
     for k in range(3):
         checker.check_frame(k, can.Message(arbitration_id=0x100, data=bytes(8), timestamp=k))
     assert checker.violation_count == 0
+
+
+def test_back_to_back_crossovers_in_different_chambers_are_allowed(cfg: CpsConfig) -> None:
+    """A window in chamber B followed at once by one in chamber A is two bounded windows, not
+    one long one (the core keeps a window per chamber)."""
+    checker = InvariantChecker(cfg)
+    flag = int(FaultFlag.CROSSOVER)
+    window = int(cfg.transitions.crossover_ms / cfg.cycle.period_ms + 1e-9)
+    checker.check(0, fresh(), Outputs(current_pa_ma=900.0, current_pb_ma=1600.0, state=S.I_R))
+    k = 1
+    for _ in range(window):  # I_R -> I_F: PB held while BT opens
+        assert checker.check(k, fresh(), Outputs(current_pa_ma=900.0, current_pb_ma=1600.0,
+                                                 current_bt_ma=1600.0, state=S.I_F,
+                                                 fault_flags=flag))
+        k += 1
+    for _ in range(window):  # then chamber A: PA held while AT opens (into IV)
+        assert checker.check(k, fresh(), Outputs(current_pa_ma=900.0, current_at_ma=1600.0,
+                                                 current_bt_ma=800.0, state=S.IV,
+                                                 fault_flags=flag))
+        k += 1
+    assert checker.violation_count == 0, checker.examples

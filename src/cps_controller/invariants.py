@@ -70,7 +70,10 @@ class InvariantChecker:
             math.floor(cfg.transitions.crossover_ms * 1e6 / period_ns + 1e-9) + 1
             if cfg.transitions.enabled else 0
         )
-        self._crossover_run = 0
+        # Consecutive cycles with both valves of chamber A (PA+AT) / chamber B (PB+BT) open: the
+        # core keeps one window per chamber, and two may follow each other back to back.
+        self._overlap_a = 0
+        self._overlap_b = 0
         self._previous_currents: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         status_ns = round(cfg.can.status_period_ms * 1e6)
         self._status_min_gap = max(1, status_ns // period_ns)
@@ -183,10 +186,13 @@ class InvariantChecker:
         # Currents are >= 0 here, so "!= 0" and "> 0" agree.
         pa, at, pb, bt = c0 > 0.0, c1 > 0.0, c2 > 0.0, c3 > 0.0
         crossover = outputs.fault_flags & _CROSSOVER
+        overlap_a = self._overlap_a + 1 if (pa and at) else 0
+        overlap_b = self._overlap_b + 1 if (pb and bt) else 0
         if crossover:
-            if self._crossover_run + 1 > self._max_crossover_cycles:
+            limit = self._max_crossover_cycles
+            if overlap_a > limit or overlap_b > limit:
                 return self._check_full(cycle, inputs, outputs)
-        elif (pa and at) or (pb and bt):
+        elif overlap_a or overlap_b:
             return self._check_full(cycle, inputs, outputs)
         state = outputs.state
         closed = CLOSED_IN_STATE.get(state)
@@ -205,7 +211,8 @@ class InvariantChecker:
             if not (inputs.enable and inputs.joystick_age_s <= self._joystick_timeout_s
                     and -DEFLECTION_VALID_PERCENT <= deflection <= DEFLECTION_VALID_PERCENT):
                 return self._check_full(cycle, inputs, outputs)
-        self._crossover_run = self._crossover_run + 1 if crossover else 0
+        self._overlap_a = overlap_a
+        self._overlap_b = overlap_b
         self._previous_currents = (c0, c1, c2, c3)
         return True
 
@@ -221,14 +228,14 @@ class InvariantChecker:
         if not crossover and ((pa and at) or (pb and bt)):
             self._violate(cycle, "chamber_short_circuit",
                           f"PA/AT/PB/BT = {currents} mA without a reported cross-over")
+        self._overlap_a = self._overlap_a + 1 if (pa and at) else 0
+        self._overlap_b = self._overlap_b + 1 if (pb and bt) else 0
         if crossover:
-            self._crossover_run += 1
-            if self._crossover_run > self._max_crossover_cycles:
-                self._violate(cycle, "crossover_too_long",
-                              f"cross-over reported for {self._crossover_run} cycles, at most "
-                              f"{self._max_crossover_cycles} allowed")
-        else:
-            self._crossover_run = 0
+            for chamber, overlap in (("A", self._overlap_a), ("B", self._overlap_b)):
+                if overlap > self._max_crossover_cycles:
+                    self._violate(cycle, "crossover_too_long",
+                                  f"both valves of chamber {chamber} open for {overlap} cycles, "
+                                  f"at most {self._max_crossover_cycles} allowed")
         closed = CLOSED_IN_STATE.get(outputs.state)
         previous = self._previous_currents
         if closed is None:

@@ -98,7 +98,8 @@ class PlantNode:
 
     def on_frame(self, msg: can.Message, time_s: float) -> None:
         """Offer a frame seen on the bus at ``time_s``; only valid CPS_ValveCurrents count."""
-        if msg.arbitration_id != self._currents_id or msg.is_extended_id:
+        if (msg.arbitration_id != self._currents_id or msg.is_extended_id
+                or msg.is_error_frame or msg.is_remote_frame or msg.is_fd):
             self.counters.other_frames += 1
             return
         # Values come in the group's role order: (PA, AT, PB, BT), the drivers' order.
