@@ -1,8 +1,9 @@
 """Validated configuration: pydantic models of every parameter file.
 
 Files use engineering units (bar, cm², l/min, mm, ms, mA, kN); field names carry the unit.
-Each model offers SI accessors (``*_pa``, ``*_m2``, ``*_m3_s``, ``*_s``, ``*_a``) that the core
-and the plant read once at construction, never per cycle.
+Each model offers SI accessors (``*_pa``, ``*_m2``, ``*_m3_s``, ``*_s``) that the core and the
+plant read once at construction, never per cycle. Currents stay in mA: that is what valve
+drivers and the CAN contract speak.
 
 All models reject unknown keys and are frozen. Physically wrong values fail at load with the
 field path, the value and what was expected (:class:`~cps_controller.errors.ConfigError`).
@@ -27,7 +28,6 @@ L_MIN_TO_M3_S = 1.0e-3 / 60.0
 L_TO_M3 = 1.0e-3
 MM_TO_M = 1.0e-3
 MS_TO_S = 1.0e-3
-MA_TO_A = 1.0e-3
 KN_TO_N = 1.0e3
 
 

@@ -348,10 +348,6 @@ class MeasuredValveMap:
         """The pressure-drop grid, Pa."""
         return tuple(self._dps)
 
-    def max_flow_m3_s(self, dp_pa: float) -> float:
-        """Flow fully open at ``dp_pa`` (the largest flow the inverse can reach), m^3/s."""
-        return self.flow_m3_s(self.max_current_ma, dp_pa)
-
     def opening(self, current_ma: float) -> float:
         """Normalised opening xi in [0, 1] (0 at <= I_open, 1 at >= I_max)."""
         return _opening(current_ma, self.opening_current_ma, self.max_current_ma)

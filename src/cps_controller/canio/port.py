@@ -215,14 +215,6 @@ _NOT_AVAILABLE = int(SensorStatus.NOT_AVAILABLE)
 _new_tuple = tuple.__new__
 
 
-def _pa(value_bar: float | None) -> float:
-    return math.nan if value_bar is None else value_bar * BAR_TO_PA
-
-
-def _status(value: float | None) -> int:
-    return int(SensorStatus.NOT_AVAILABLE) if value is None else int(value)
-
-
 class OutputPort:
     """Encodes the core's ``Outputs`` into the currents and status frames. Never raises."""
 

@@ -40,7 +40,10 @@ import re
 from dataclasses import dataclass
 from typing import Final
 
+from cps_controller.canio.contract import GROUPS as CONTRACT_GROUPS
+from cps_controller.canio.contract import OUTPUT_GROUPS
 from cps_controller.errors import ScenarioError
+from cps_controller.plant.valves import VALVE_NAMES as VALVES
 
 GRAMMAR: Final = (
     "WHAT@START[+DURATION] with WHAT one of: "
@@ -55,11 +58,8 @@ GRAMMAR: Final = (
 SENSORS: Final = ("chamber_a", "chamber_b", "supply", "supply_s", "supply_t")
 SENSOR_MODES: Final = ("stuck", "drift", "spikes", "out_of_range", "status_error",
                        "not_available")
-GROUPS: Final = ("joystick", "chamber", "supply", "position", "currents", "status")
-OUTPUT_GROUPS: Final = ("currents", "status")
+GROUPS: Final = tuple(CONTRACT_GROUPS)  # the contract's signal groups, one source of truth
 E2E_MODES: Final = ("bad_crc", "repeat", "skip")
-ONE_SHOT_E2E: Final = ("bad_crc", "repeat")
-VALVES: Final = ("PA", "AT", "PB", "BT")
 DEFAULT_OUT_OF_RANGE_BAR: Final = 480.0
 
 # Faults by where they act (the "family").

@@ -463,7 +463,3 @@ class Plant:
             cavitation_events=self.cavitation_events,
             cavitation_cycles=self.cavitation_cycles,
         )
-
-    def load_force_now_n(self, external_n: float) -> float:
-        """External plus gravity load at the present position (N)."""
-        return external_n + (0.0 if self.gravity is None else self.gravity.force_n(self.position_m))

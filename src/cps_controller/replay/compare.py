@@ -17,7 +17,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-from cps_controller.core.types import ControlState, FaultFlag
+from cps_controller.core.types import FaultFlag
 
 VALVES: Final = ("PA", "AT", "PB", "BT")
 DEFAULT_TOLERANCE_MA: Final = 0.5
@@ -113,10 +113,6 @@ class Comparator:
         else:
             self._pending_status[cycle] = (state, fault_flags)
             self._trim(self._pending_status, cycle)
-
-    def has_pending_status(self, cycle: int) -> bool:
-        """True if a recorded status frame waits for ``cycle`` (the re-run sends one too)."""
-        return cycle in self._pending_status
 
     def rerun(self, cycle: int, time_s: float, currents_ma: Currents | None, state: int,
               fault_flags: int) -> None:
@@ -218,10 +214,3 @@ def fault_names(bits: int) -> list[str]:
                 names.append(f"bit_{n}")
     return names
 
-
-def state_name(value: int) -> str:
-    """Name of a ControlState value (``state_N`` if unknown)."""
-    try:
-        return ControlState(value).name
-    except ValueError:
-        return f"state_{value}"
