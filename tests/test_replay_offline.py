@@ -75,7 +75,7 @@ def stand_in_parts(cfg: CpsConfig, gain_ma: float = 8.0) -> ReplayParts:
     return ReplayParts(period_s=cfg.cycle.period_s, status_period_s=0.010,
                        controller=StandInController(gain_ma), input_port=port,
                        output_port=OutputPort(contract), ids=ids, receiver=contract.receiver,
-                       port_counters=counters, cfg=cfg)
+                       port_counters=counters, cfg=cfg, contract=contract)
 
 
 def deflection_at(t: float) -> float:

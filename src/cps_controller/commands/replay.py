@@ -17,10 +17,12 @@ from pathlib import Path
 from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
 from cps_controller.progress import ProgressBar
+from cps_controller.replay.blf_fast import BlfBatchSource, open_blf_batches
+from cps_controller.replay.fast import DISCARD, FastOfflineReplay, fast_path_unavailable
 from cps_controller.replay.offline import DEFAULT_MAX_GAP_S, OfflineReplay, OfflineResult
 from cps_controller.replay.parts import build_parts
 from cps_controller.replay.playback import Player, parse_filter
-from cps_controller.replay.sources import LogReadError, LogSource, open_log
+from cps_controller.replay.sources import LogReadError, LogSource, log_format, open_log
 from cps_controller.replay.summary import build_summary, compact_text, write_summary
 from cps_controller.replay.writers import open_writer
 
@@ -58,14 +60,22 @@ def run_replay(args: argparse.Namespace) -> int:
         raise ConfigError("replay: --config FILE is needed for an offline re-run")
     cfg = load_config(args.config, args.overrides)
     parts = build_parts(cfg)
-    source = open_log(args.log)
+    # BLF in: the native batch reader and the batch replay, whenever the parts allow it.
+    fast = log_format(args.log) == (".blf", False) and fast_path_unavailable(parts) is None
+    source: LogSource | BlfBatchSource = open_blf_batches(args.log) if fast else open_log(args.log)
     progress = ProgressBar(1.0, f"replay {args.log.name}")
-    replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
-                           progress=lambda _t: progress.update(source.fraction_read()))
+    options = {"compare": args.compare, "max_gap_s": args.max_gap_s,
+               "progress": lambda _t: progress.update(source.fraction_read())}
+    replay = FastOfflineReplay(parts, **options) if fast else OfflineReplay(parts, **options)
     error: LogReadError | None = None
     writer = open_writer(args.output) if args.output is not None else None
     try:
-        replay.run(source, writer.write if writer is not None else _discard)
+        if isinstance(replay, FastOfflineReplay):
+            assert isinstance(source, BlfBatchSource)
+            replay.run_batches(source, writer if writer is not None else DISCARD)
+        else:
+            assert isinstance(source, LogSource)
+            replay.run(source, writer.write if writer is not None else _discard)
     except LogReadError as err:
         error = err
     finally:
@@ -77,7 +87,8 @@ def run_replay(args: argparse.Namespace) -> int:
     if writer is not None:
         result.frames_written = writer.frames_written
     summary = build_summary(args.log, result, output=args.output, truncated=source.truncated,
-                            warnings=source.warnings, error=None if error is None else str(error))
+                            warnings=source.warnings, error=None if error is None else str(error),
+                            reader="blf_fast" if fast else "python-can")
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(compact_text(summary))

@@ -27,6 +27,7 @@ from typing import Any, Final, Protocol
 
 import can
 
+from cps_controller.canio.contract import Contract
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import Inputs, Outputs
 from cps_controller.errors import InvariantViolation
@@ -40,7 +41,7 @@ DEFAULT_MAX_GAP_S: Final = 60.0
 INPUT_GROUPS: Final = ("joystick", "chamber", "supply", "position")
 OUTPUT_GROUPS: Final = ("currents", "status")
 
-_INPUT, _CURRENTS, _STATUS, _POSITION = 0, 1, 2, 3
+_INPUT, _CURRENTS, _STATUS = 0, 1, 2
 
 
 class InputPortLike(Protocol):
@@ -78,6 +79,8 @@ class ReplayParts:
     ``ids`` maps an 11-bit ID to ``(group, message name)`` for the contract's messages;
     ``receiver(group)`` makes a fresh decoder for a group (recorded and re-run outputs).
     ``cfg`` enables the safety invariant checker on every re-run cycle (None: no checker).
+    ``contract`` (with the contract's own ports) lets a replay take the batch path
+    (:mod:`cps_controller.replay.fast`).
     """
 
     period_s: float
@@ -89,6 +92,7 @@ class ReplayParts:
     receiver: Callable[[str], ReceiverLike]
     port_counters: Callable[[], dict[str, int]] = dict
     cfg: CpsConfig | None = None
+    contract: Contract | None = None
 
 
 @dataclass
@@ -178,11 +182,9 @@ class OfflineReplay:
         self._clock = clock
         self._code: dict[int, int] = {}
         for frame_id, (group, _name) in parts.ids.items():
-            if group == "position":
-                # The core does not read the position: counted, not decoded (saves a third
-                # of the per-frame work).
-                self._code[frame_id] = _POSITION
-            elif group in INPUT_GROUPS:
+            # Every input group goes to the port, the position too (Inputs carries it), as
+            # live; the fast path (fast.py) feeds the same groups.
+            if group in INPUT_GROUPS:
                 self._code[frame_id] = _INPUT
             elif group == "currents":
                 self._code[frame_id] = _CURRENTS
@@ -216,11 +218,16 @@ class OfflineReplay:
     def run(self, frames: Iterable[can.Message],
             write: Callable[[can.Message], None]) -> OfflineResult:
         """Replay ``frames``; on a reading error the partial result is in ``self.result``."""
+        return self._execute(lambda result: self._run(iter(frames), write, result))
+
+    def _execute(self, body: Callable[[OfflineResult], None]) -> OfflineResult:
+        """Run ``body`` on a fresh result; counters, comparison, wall time and invariant
+        violations are filled in also when ``body`` raises (a reading error)."""
         start_wall = self._clock()
         result = OfflineResult()
         self.result = result
         try:
-            self._run(iter(frames), write, result)
+            body(result)
         finally:
             result.rejections.update(self.parts.port_counters())
             if self._comparator is not None:
@@ -366,8 +373,6 @@ class OfflineReplay:
                 contract_frames[ids[frame_id][1]] += 1
                 if code == _INPUT:
                     feed(msg, t)
-                    continue
-                if code == _POSITION:
                     continue
                 # The controller's own outputs: never inputs; decoded for --compare.
                 if code == _CURRENTS:

@@ -39,4 +39,5 @@ def build_parts(cfg: CpsConfig) -> ReplayParts:
         receiver=contract.receiver,
         port_counters=counters,
         cfg=cfg,
+        contract=contract,
     )

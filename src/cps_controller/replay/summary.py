@@ -1,10 +1,10 @@
 """The replay summary: one JSON document (``--summary S.json``) and a compact printed form.
 
-Fields: log, frames_read, frames_by_kind, contract_frames, rejections (by kind), cycles, span_s,
-states_sequence ([log time since origin s, state]), faults_seen, wall_time_s, speed_factor
-(log span / wall time), truncated, warnings, error (when the input failed midway), and for
-``--compare`` the comparison (first_divergence_s, per-valve max/RMS current difference in mA,
-state_agreement_percent, fault differences, verdict).
+Fields: log, reader (``blf_fast`` or ``python-can``), frames_read, frames_by_kind,
+contract_frames, rejections (by kind), cycles, span_s, states_sequence ([log time since origin
+s, state]), faults_seen, wall_time_s, speed_factor (log span / wall time), truncated, warnings,
+error (when the input failed midway), and for ``--compare`` the comparison (first_divergence_s,
+per-valve max/RMS current difference in mA, state_agreement_percent, fault differences, verdict).
 """
 
 from __future__ import annotations
@@ -19,11 +19,14 @@ from cps_controller.replay.offline import OfflineResult
 
 
 def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
-                  truncated: bool, warnings: list[str], error: str | None) -> dict[str, Any]:
-    """The summary document of one replay (JSON-ready)."""
+                  truncated: bool, warnings: list[str], error: str | None,
+                  reader: str = "python-can") -> dict[str, Any]:
+    """The summary document of one replay (JSON-ready); ``reader`` names the log reader
+    (``blf_fast``: the native BLF reader and batch replay; ``python-can``: can.LogReader)."""
     speed = result.span_s / result.wall_time_s if result.wall_time_s > 0 else None
     summary: dict[str, Any] = {
         "log": str(log),
+        "reader": reader,
         "output": None if output is None else str(output),
         "frames_read": result.frames_read,
         "frames_by_kind": dict(sorted(result.frames_by_kind.items())),
@@ -66,7 +69,8 @@ def compact_text(summary: dict[str, Any]) -> str:
     rejections = ", ".join(f"{k} {v}" for k, v in summary["rejections"].items()) or "none"
     speed = summary["speed_factor"]
     lines = [
-        f"replay {summary['log']}: {summary['frames_read']} frames ({kinds}); "
+        f"replay {summary['log']} ({summary.get('reader', 'python-can')} reader): "
+        f"{summary['frames_read']} frames ({kinds}); "
         f"our contract's frames: {found}",
         f"  rejections: {rejections}",
         f"  {summary['cycles']} cycles over {summary['span_s']:.3f} s of log in "

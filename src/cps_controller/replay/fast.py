@@ -1,0 +1,716 @@
+"""Offline replay over frame batches (numpy): the same run as :class:`OfflineReplay`, faster.
+
+:class:`FastOfflineReplay` takes :class:`~cps_controller.replay.blf_fast.FrameBatch` objects
+instead of ``can.Message`` objects and produces the same result, cycle by cycle:
+
+* Frames are classified by kind and ID with array operations; the contract's input groups are
+  checked and decoded per group at once by :class:`~cps_controller.canio.batch.BatchReceiver`
+  (the same checks, order and counter bookkeeping as the port's receivers).
+* The cycle in which each frame becomes visible follows the reference loop exactly (a cycle
+  runs while a frame is stamped after its deadline; long gaps are skipped the same way), so it
+  is computed for a whole batch from the running maximum of the timestamps.
+* Per cycle, the accepted values, their times and the rejection flags are put into the real
+  :class:`~cps_controller.canio.port.InputPort` and its own :meth:`snapshot` builds the
+  ``Inputs``: whatever fields the port derives, the fast path derives the same. What the port
+  keeps per slot (decoded tuple or payload word) is probed at set-up by feeding it one frame.
+* The core steps once per cycle as always; its outputs are encoded per batch by
+  :class:`~cps_controller.canio.batch.BatchSender` and handed to the writer in one call; the
+  invariant checker then sees every cycle and every produced frame in the reference order, and
+  ``--compare`` sees recorded and re-run frames in the reference interleaving.
+
+:func:`fast_path_unavailable` says why a set of parts cannot take this path (stand-in ports,
+an unsupported DBC); the caller then uses :class:`OfflineReplay`.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+from collections.abc import Iterable, Iterator
+from itertools import chain
+from typing import Any, Final, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from cps_controller.canio.batch import REASONS, BatchReceiver, BatchSender, batch_supported
+from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
+from cps_controller.canio.port import InputPort, OutputPort
+from cps_controller.config import KN_TO_N
+from cps_controller.replay.blf_fast import KIND_NAMES, STANDARD, FrameBatch
+from cps_controller.replay.compare import Comparator
+from cps_controller.replay.offline import (
+    MAX_STATE_CHANGES,
+    ORIGIN_SEARCH_FRAMES,
+    TIMESTAMP_TOLERANCE_S,
+    OfflineReplay,
+    OfflineResult,
+    ReplayParts,
+    _state_label,
+)
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+U64 = npt.NDArray[np.uint64]
+B = npt.NDArray[np.bool_]
+
+_TUPLE, _WORD = "tuple", "word"
+_PORT_STATE: Final = ("_dispatch", "_latest", "_time_s", "_rejected_since", "_slot_of")
+
+
+class BatchWriterLike(Protocol):
+    def write_batch(self, timestamps_s: F64, arbitration_ids: I64, lengths: I64,
+                    words: U64, extended: B) -> None: ...
+
+
+class _FrameView:
+    """What the invariant checker reads of a produced frame (one object, reused)."""
+
+    __slots__ = ("arbitration_id", "data", "timestamp")
+
+    def __init__(self) -> None:
+        self.timestamp = 0.0
+        self.arbitration_id = 0
+        self.data = b""
+
+
+def _probe_slots(contract: Contract, port: InputPort) -> dict[str, str] | str:
+    """How the port keeps each input slot: feed a fresh port one default frame per group."""
+    probe = InputPort(contract, port.cfg)
+    modes: dict[str, str] = {}
+    for frame_id, (_receiver, slot, group) in probe._dispatch.items():
+        frame = contract.sender(group).frame({}, 0.0)
+        probe.feed(frame, 0.0)
+        stored = probe._latest[slot]
+        if type(stored) is tuple:
+            modes[group] = _TUPLE
+            checked = BatchReceiver(contract, group).check(
+                np.zeros(1), np.array([frame.dlc], np.int64), np.array([len(frame.data)],
+                                                                        np.int64),
+                np.array([int.from_bytes(frame.data, "little")], np.uint64))
+            if tuple(checked.values[0].tolist()) != stored:
+                return f"batch decoding of {group} differs from the port's"
+        elif type(stored) is int:
+            modes[group] = _WORD
+        else:
+            return f"the port keeps {type(stored).__name__} for {group} (0x{frame_id:X})"
+    return modes
+
+
+def fast_path_unavailable(parts: ReplayParts) -> str | None:
+    """Why ``parts`` cannot use :class:`FastOfflineReplay` (None: it can)."""
+    contract = parts.contract
+    if contract is None:
+        return "no contract in the replay parts"
+    if type(parts.input_port) is not InputPort or type(parts.output_port) is not OutputPort:
+        return "the input or output port is not the contract's"
+    port = parts.input_port
+    if any(not hasattr(port, name) for name in _PORT_STATE):
+        return "the input port's per-slot state is not the one the fast path knows"
+    for group in contract.groups:
+        if not batch_supported(contract, group):
+            return f"group {group}: message longer than 8 bytes or signals wider than 52 bits"
+    probed = _probe_slots(contract, port)
+    if isinstance(probed, str):
+        return probed
+    return None
+
+
+class FastOfflineReplay(OfflineReplay):
+    """:class:`OfflineReplay` over frame batches; ``run_batches(batches, writer)``."""
+
+    reader_name: Final = "blf_fast"
+
+    def __init__(self, parts: ReplayParts, **kwargs: Any) -> None:
+        super().__init__(parts, **kwargs)
+        reason = fast_path_unavailable(parts)
+        if reason is not None:
+            raise ValueError(f"fast replay: {reason}")
+        assert parts.contract is not None
+        self.contract: Contract = parts.contract
+        probed = _probe_slots(self.contract, parts.input_port)  # type: ignore[arg-type]
+        assert not isinstance(probed, str)
+        self._modes = probed
+
+    def run_batches(self, batches: Iterable[FrameBatch],
+                    writer: BatchWriterLike) -> OfflineResult:
+        """Replay ``batches``; on a reading error the partial result is in ``self.result``."""
+        # The cycle loop allocates a few objects per cycle; with the set-up's objects (DBC,
+        # config, modules) in the heap, the collector's full passes would cost a third of the
+        # run. Reference counting frees everything here; cycles are collected once per batch.
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            return self._execute(lambda result: _Run(self, writer, result).run(iter(batches)))
+        finally:
+            if collecting:
+                gc.enable()
+
+
+class _Run:
+    """One fast replay: the state that the reference loop keeps in local variables."""
+
+    def __init__(self, engine: FastOfflineReplay, writer: BatchWriterLike,
+                 result: OfflineResult) -> None:
+        parts = engine.parts
+        contract = engine.contract
+        self.engine = engine
+        self.writer = writer
+        self.result = result
+        self.parts = parts
+        port = parts.input_port
+        assert isinstance(port, InputPort)
+        self.port = port
+        self.period_s = parts.period_s
+        self.period_ns = round(parts.period_s * 1e9)
+        self.status_period_ns = round(parts.status_period_s * 1e9)
+        self.max_gap_s = engine.max_gap_s
+        self.checker = engine.checker
+        self.comparator = Comparator() if engine.compare else None
+        engine._comparator = self.comparator
+        self.modes = engine._modes
+        # Frame IDs -> what the reference loop does with them.
+        self.names = {frame_id: name for frame_id, (_group, name) in parts.ids.items()}
+        self.inputs: dict[int, tuple[int, str, BatchReceiver]] = {}
+        for frame_id, (_receiver, slot, group) in port._dispatch.items():
+            self.inputs[frame_id] = (slot, group, BatchReceiver(contract, group))
+        by_group = {group: frame_id for frame_id, (group, _name) in parts.ids.items()}
+        self.currents_id = by_group.get("currents")
+        self.status_id = by_group.get("status")
+        self.output_ids = np.array([by_group[g] for g in OUTPUT_GROUPS if g in by_group],
+                                   np.int64)
+        self.rec_currents = BatchReceiver(contract, "currents")
+        self.rec_status = BatchReceiver(contract, "status")
+        self.own_currents = BatchReceiver(contract, "currents")
+        self.currents_sender = BatchSender(contract, "currents")
+        self.status_sender = BatchSender(contract, "status")
+        self.currents_ext = contract.message("currents").is_extended_id
+        self.status_ext = contract.message("status").is_extended_id
+        self.controller = parts.controller
+        self.state = self.controller.initial_state()
+        self.last_state: Any = None
+        self.faults_seen = 0
+        # Cycle grid.
+        self.origin = 0.0
+        self.k = 0
+        self.cycles_run = 0
+        self.n_read = 0
+        self.first_frame_s: float | None = None
+        self.last_frame_s = 0.0
+        # Recorded status frames.
+        self.status_seen_at: int | None = None  # global cycle position of the first one
+        self.status_cycles: set[int] = set()
+        self.overruns = 0
+        self._overruns_at: I64 | None = None
+        # Comparator events fed after the last cycle of a batch wait for the next one.
+        self.pending_compare: list[tuple[int, tuple[Any, ...]]] = []
+
+    # --- grid --------------------------------------------------------------------------------
+
+    def t_of(self, k: Any) -> Any:
+        return self.origin + k * self.period_s
+
+    def k_required(self, t: F64) -> I64:
+        """Smallest cycle whose deadline (t_k + tolerance, as the reference computes it) is
+        not before ``t``."""
+        tol = TIMESTAMP_TOLERANCE_S
+        k = np.ceil((t - tol - self.origin) / self.period_s).astype(np.int64)
+        for _ in range(4):
+            low = (self.t_of(k) + tol) < t
+            if not low.any():
+                break
+            k[low] += 1
+        for _ in range(4):
+            high = (self.t_of(k - 1) + tol) >= t
+            if not high.any():
+                break
+            k[high] -= 1
+        return k
+
+    def assign(self, t: F64, first_index: int) -> tuple[I64, I64, I64, list[int]]:
+        """Run positions for a batch: (cycle ks, fed position per frame, next k per frame,
+        resync positions). Frame ``i`` is fed after ``fed[i]`` of the batch's cycles ran."""
+        n = t.shape[0]
+        fed = np.empty(n, np.int64)
+        k_next = np.empty(n, np.int64)
+        segments: list[I64] = []
+        resyncs: list[int] = []
+        base = 0
+        start = 0
+        tol = TIMESTAMP_TOLERANCE_S
+        while start < n:
+            part = t[start:]
+            k_after = np.maximum.accumulate(np.maximum(self.k_required(part), self.k))
+            k_before = np.empty_like(k_after)
+            k_before[0] = self.k
+            k_before[1:] = k_after[:-1]
+            t_before = self.t_of(k_before)
+            gaps = (part > t_before + tol) & (part - t_before > self.max_gap_s)
+            g = int(np.argmax(gaps)) if bool(gaps.any()) else part.shape[0]
+            if g:
+                fed[start:start + g] = base + (k_after[:g] - self.k)
+                k_next[start:start + g] = k_after[:g]
+                k_end = int(k_after[g - 1])
+                segments.append(np.arange(self.k, k_end, dtype=np.int64))
+                base += k_end - self.k
+                self.k = k_end
+            if g == part.shape[0]:
+                break
+            # A gap: the reference runs the current cycle, then jumps to the frame's cycle.
+            t_gap = float(part[g])
+            t_k = self.t_of(self.k)
+            segments.append(np.array([self.k], np.int64))
+            base += 1
+            skip_to = int((t_gap - self.origin) / self.period_s)
+            self.result.warnings.append(
+                f"gap of {t_gap - t_k:.3f} s before frame {first_index + start + g}: skipped "
+                f"{skip_to - self.k - 1} cycles")
+            self.k = skip_to
+            resyncs.append(base)
+            k_end = max(self.k, int(self.k_required(np.array([t_gap]))[0]))
+            segments.append(np.arange(self.k, k_end, dtype=np.int64))
+            base += k_end - self.k
+            self.k = k_end
+            fed[start + g] = base
+            k_next[start + g] = self.k
+            start += g + 1
+        ks = np.concatenate(segments) if segments else np.empty(0, np.int64)
+        return ks, fed, k_next, resyncs
+
+    # --- run ---------------------------------------------------------------------------------
+
+    def run(self, batches: Iterator[FrameBatch]) -> None:
+        result = self.result
+        try:
+            buffered, origin = self._find_origin(batches)
+            if origin is None:
+                return
+            self.origin = origin
+            self.last_frame_s = origin
+            result.origin_s = origin
+            for batch in chain(buffered, batches):
+                self._batch(batch)
+            # The last cycle that any frame belongs to.
+            last = self.last_frame_s + TIMESTAMP_TOLERANCE_S
+            k_end = self.k
+            while self.t_of(k_end) <= last:
+                k_end += 1
+            if k_end > self.k:
+                ks = np.arange(self.k, k_end, dtype=np.int64)
+                self.k = k_end
+                self._cycles(ks, _Events.none(), [], [])
+        finally:
+            result.frames_read = self.n_read
+            result.cycles = self.cycles_run
+            result.first_frame_s = self.first_frame_s
+            result.last_frame_s = self.last_frame_s
+            result.faults_seen = self.faults_seen
+
+    def _find_origin(self, batches: Iterator[FrameBatch]) -> tuple[list[FrameBatch],
+                                                                   float | None]:
+        buffered: list[FrameBatch] = []
+        seen = 0
+        for batch in batches:
+            buffered.append(batch)
+            budget = ORIGIN_SEARCH_FRAMES - seen
+            head = slice(0, budget)
+            hits = np.flatnonzero((batch.kind[head] == STANDARD)
+                                  & np.isin(batch.arbitration_id[head], self.output_ids))
+            if hits.size:
+                return buffered, float(batch.timestamp[hits[0]])
+            seen += batch.frames
+            if seen >= ORIGIN_SEARCH_FRAMES:
+                break
+        first = next((b for b in buffered if b.frames), None)
+        if first is None:
+            return buffered, None
+        self.result.warnings.append(
+            "no recorded controller output in the first "
+            f"{min(seen, ORIGIN_SEARCH_FRAMES)} frames: the cycle grid starts at the first frame")
+        return buffered, float(first.timestamp[0])
+
+    def _batch(self, batch: FrameBatch) -> None:
+        n = batch.frames
+        if not n:
+            return
+        result = self.result
+        t = batch.timestamp
+        first_index = self.n_read
+        if self.first_frame_s is None:
+            self.first_frame_s = float(t[0])
+        self.last_frame_s = max(self.last_frame_s, float(t.max()))
+        kinds = np.bincount(batch.kind, minlength=len(KIND_NAMES))
+        for index, count in enumerate(kinds.tolist()):
+            if count:
+                result.frames_by_kind[KIND_NAMES[index]] += count
+        standard = batch.kind == STANDARD
+        ids = batch.arbitration_id
+        unique, counts = np.unique(ids[standard], return_counts=True)
+        for frame_id, count in zip(unique.tolist(), counts.tolist(), strict=True):
+            name = self.names.get(frame_id)
+            if name is None:
+                result.rejections["unknown_id"] += count
+            else:
+                result.contract_frames[name] += count
+        ks, fed, k_next, resyncs = self.assign(t, first_index)
+        events = self._input_events(batch, standard, fed)
+        compare_events = self._recorded(batch, standard, fed, k_next, ks.shape[0])
+        self.n_read += n
+        self._cycles(ks, events, resyncs, compare_events)
+        if self.engine._progress is not None and ks.shape[0]:
+            self.engine._progress(float(self.t_of(ks[-1])) - self.origin)
+
+    def _input_events(self, batch: FrameBatch, standard: B, fed: I64) -> _Events:
+        counters = self.port.counters
+        pos_parts: list[I64] = []
+        order_parts: list[I64] = []
+        slot_parts: list[I64] = []
+        values: list[Any] = []
+        times: list[Any] = []
+        for frame_id, (slot, group, receiver) in self.inputs.items():
+            index = np.flatnonzero(standard & (batch.arbitration_id == frame_id))
+            if not index.size:
+                continue
+            t = batch.timestamp[index]
+            verdicts = receiver.check(t, batch.dlc[index], batch.length[index],
+                                      batch.word[index])
+            codes = verdicts.codes
+            accepted = codes == 0
+            n_accepted = int(accepted.sum())
+            counters.accepted[group] += n_accepted
+            if n_accepted < index.size:
+                for code, count in enumerate(np.bincount(codes, minlength=7).tolist()):
+                    if code and count:
+                        reason = REASONS[code - 1].value
+                        setattr(counters, reason, getattr(counters, reason) + count)
+            pos_parts.append(fed[index])
+            order_parts.append(index)
+            slot_parts.append(np.full(index.size, slot, np.int64))
+            if self.modes[group] == _TUPLE:
+                rows: list[Any] = list(map(tuple, verdicts.values.tolist()))
+            else:
+                rows = verdicts.words.tolist()
+            if n_accepted < index.size:
+                for i in np.flatnonzero(~accepted).tolist():
+                    rows[i] = None
+            values.extend(rows)
+            times.extend(t.tolist())
+        if not pos_parts:
+            return _Events.none()
+        pos = np.concatenate(pos_parts)
+        order = np.lexsort((np.concatenate(order_parts), pos))
+        sorted_pos = pos[order]
+        return _Events(sorted_pos, np.concatenate(slot_parts)[order].tolist(),
+                       [values[i] for i in order.tolist()], [times[i] for i in order.tolist()])
+
+    def _recorded(self, batch: FrameBatch, standard: B, fed: I64, k_next: I64,
+                  n_cycles: int) -> list[tuple[int, tuple[Any, ...]]]:
+        """Recorded controller outputs: status grid, overruns and comparator events."""
+        result = self.result
+        origin, period_s = self.origin, self.period_s
+        events: list[tuple[int, int, tuple[Any, ...]]] = []  # (fed pos, frame index, call)
+        comparator = self.comparator
+        if self.currents_id is not None and comparator is not None:
+            index = np.flatnonzero(standard & (batch.arbitration_id == self.currents_id))
+            if index.size:
+                t = batch.timestamp[index]
+                verdicts = self.rec_currents.check(t, batch.dlc[index], batch.length[index],
+                                                   batch.word[index])
+                _count_rejections(result.rejections, "recorded_currents_", verdicts.codes)
+                ok = np.flatnonzero(verdicts.codes == 0)
+                cycles = np.rint((t[ok] - origin) / period_s).astype(np.int64).tolist()
+                rows = verdicts.values[ok].tolist()
+                for i, cycle, row in zip(index[ok].tolist(), cycles, rows, strict=True):
+                    events.append((int(fed[i]), i, ("currents", cycle, tuple(row))))
+        self._overruns_at = None
+        if self.status_id is not None:
+            index = np.flatnonzero(standard & (batch.arbitration_id == self.status_id))
+            if index.size:
+                t = batch.timestamp[index]
+                verdicts = self.rec_status.check(t, batch.dlc[index], batch.length[index],
+                                                 batch.word[index])
+                _count_rejections(result.rejections, "recorded_status_", verdicts.codes)
+                ok = np.flatnonzero(verdicts.codes == 0)
+                if ok.size:
+                    frames = index[ok]
+                    cycles = np.rint((t[ok] - origin) / period_s).astype(np.int64)
+                    fresh = cycles >= k_next[frames]
+                    self.status_cycles.update(cycles[fresh].tolist())
+                    if self.status_seen_at is None:
+                        self.status_seen_at = self.cycles_run + int(fed[frames[0]])
+                    roles = self.rec_status.roles
+                    values = verdicts.values[ok]
+                    overruns = (np.maximum(0, np.trunc(values[:, roles.index("overruns")]))
+                                .astype(np.int64) if "overruns" in roles
+                                else np.zeros(ok.size, np.int64))
+                    # Overruns in force at each cycle of this batch: the latest fed before it.
+                    latest = np.searchsorted(fed[frames], np.arange(n_cycles), "right") - 1
+                    self._overruns_at = np.where(latest >= 0,
+                                                 overruns[np.maximum(latest, 0)], self.overruns)
+                    self.overruns = int(overruns[-1])
+                    if comparator is not None:
+                        state = values[:, roles.index("state")].tolist()
+                        flags = values[:, roles.index("fault_flags")].tolist()
+                        for j, i in enumerate(frames.tolist()):
+                            events.append((int(fed[i]), i, ("status", int(cycles[j]),
+                                                            (int(state[j]), int(flags[j])))))
+        events.sort(key=lambda e: (e[0], e[1]))
+        return [(pos, call) for pos, _i, call in events]
+
+    # --- cycles ------------------------------------------------------------------------------
+
+    def _cycles(self, ks: I64, events: _Events, resyncs: list[int],
+                compare_events: list[tuple[int, tuple[Any, ...]]]) -> None:
+        n = ks.shape[0]
+        port = self.port
+        latest, times, rejected = port._latest, port._time_s, port._rejected_since
+        ev_slot, ev_value, ev_time = events.slots, events.values, events.times
+        ev_end = np.searchsorted(events.positions, np.arange(n), "right").tolist()
+        t_ks_array = self.t_of(ks)
+        t_ks = t_ks_array.tolist()
+        k_list = ks.tolist()
+        snapshot = port.snapshot
+        step = self.controller.step
+        state = self.state
+        last_state = self.last_state
+        states = self.result.states_sequence
+        origin = self.origin
+        inputs_list: list[Any] = []
+        outputs_list: list[Any] = []
+        e = 0
+        for j in range(n):
+            end = ev_end[j]
+            while e < end:
+                slot = ev_slot[e]
+                value = ev_value[e]
+                if value is None:
+                    rejected[slot] = True
+                else:
+                    latest[slot] = value
+                    times[slot] = ev_time[e]
+                e += 1
+            t_k = t_ks[j]
+            inputs = snapshot(k_list[j], t_k)
+            stepped = step(state, inputs)
+            state = stepped.state
+            outputs = stepped.outputs
+            inputs_list.append(inputs)
+            outputs_list.append(outputs)
+            if outputs.state != last_state:
+                last_state = outputs.state
+                if len(states) < MAX_STATE_CHANGES:
+                    states.append((round(t_k - origin, 9), _state_label(outputs.state)))
+                else:
+                    self.result.states_changes_dropped += 1
+        # Frames fed after this batch's last cycle: visible from the next cycle on.
+        while e < len(ev_slot):
+            slot = ev_slot[e]
+            value = ev_value[e]
+            if value is None:
+                rejected[slot] = True
+            else:
+                latest[slot] = value
+                times[slot] = ev_time[e]
+            e += 1
+        self.state = state
+        self.last_state = last_state
+        position0 = self.cycles_run
+        self.cycles_run += n
+        if not n:
+            self._compare(ks, t_ks, [], None, compare_events)
+            return
+        send = self._status_due(ks, position0)
+        overruns_at = self._overruns_at
+        self._overruns_at = None
+        columns = list(zip(*outputs_list, strict=True))
+        currents = [_floats(columns[i]) for i in range(4)]
+        current_words = self.currents_sender.encode(currents)
+        status_rows = np.flatnonzero(send)
+        status_words = self._status_words(outputs_list, status_rows, overruns_at)
+        self._write(t_ks_array, send, current_words, status_words)
+        flags_seen = 0
+        for flags in set(columns[5]):
+            flags_seen |= flags
+        self.faults_seen |= flags_seen
+        self._check(k_list, t_ks, inputs_list, outputs_list, send, current_words,
+                    status_words, resyncs)
+        self._compare(ks, t_ks, outputs_list, current_words, compare_events)
+        gc.collect(1)
+
+    def _status_due(self, ks: I64, position0: int) -> B:
+        period_ns, status_ns = self.period_ns, self.status_period_ns
+        due: B = (ks <= 0) | ((ks * period_ns) // status_ns != ((ks - 1) * period_ns) // status_ns)
+        seen_at = self.status_seen_at
+        if seen_at is None:
+            return due
+        recorded = np.isin(ks, np.fromiter(self.status_cycles, np.int64,
+                                           len(self.status_cycles)))
+        follows = np.arange(position0, position0 + ks.shape[0]) >= seen_at
+        send: B = np.where(follows, recorded, due)
+        self.status_cycles.difference_update(ks[send & follows].tolist())
+        return send
+
+    def _status_words(self, outputs_list: list[Any], rows: I64,
+                      overruns_at: I64 | None) -> U64:
+        states: list[float] = []
+        flags: list[float] = []
+        force: list[float] = []
+        metering: list[float] = []
+        overruns: list[float] = []
+        for j in rows.tolist():
+            outputs = outputs_list[j]
+            try:
+                state = float(int(outputs.state))
+                flag = float(int(outputs.fault_flags) & 0xFFFF)
+            except (TypeError, ValueError, OverflowError):
+                state, flag = math.nan, math.nan
+            states.append(state)
+            flags.append(flag)
+            force.append(outputs.load_force_n / KN_TO_N)
+            metering.append(outputs.metering)
+            overruns.append(float(self.overruns if overruns_at is None else overruns_at[j]))
+        return self.status_sender.encode([_floats(states), _floats(flags), _floats(force),
+                                          _floats(metering), _floats(overruns)])
+
+    def _write(self, t_ks: F64, send: B, current_words: U64, status_words: U64) -> None:
+        n = t_ks.shape[0]
+        sent = send.astype(np.int64)
+        before = np.cumsum(sent) - sent
+        current_at = np.arange(n) + before
+        status_at = current_at[send] + 1
+        total = n + status_words.shape[0]
+        timestamps = np.empty(total, np.float64)
+        ids = np.empty(total, np.int64)
+        words = np.empty(total, np.uint64)
+        extended = np.empty(total, np.bool_)
+        lengths = np.empty(total, np.int64)
+        timestamps[current_at] = t_ks
+        ids[current_at] = self.currents_sender.frame_id
+        words[current_at] = current_words
+        extended[current_at] = self.currents_ext
+        lengths[current_at] = self.currents_sender.length
+        timestamps[status_at] = t_ks[send]
+        ids[status_at] = self.status_sender.frame_id
+        words[status_at] = status_words
+        extended[status_at] = self.status_ext
+        lengths[status_at] = self.status_sender.length
+        self.writer.write_batch(timestamps, ids, lengths, words, extended)
+
+    def _check(self, k_list: list[int], t_ks: list[float], inputs_list: list[Any],
+               outputs_list: list[Any], send: B, current_words: U64, status_words: U64,
+               resyncs: list[int]) -> None:
+        checker = self.checker
+        if checker is None:
+            return
+        check = checker.check
+        check_frame = checker.check_frame
+        view = _FrameView()
+        current_id = self.currents_sender.frame_id
+        status_id = self.status_sender.frame_id
+        current_length = self.currents_sender.length
+        status_length = self.status_sender.length
+        current_bytes = current_words.astype("<u8").tobytes()
+        status_bytes = status_words.astype("<u8").tobytes()
+        resync_at = set(resyncs)
+        status_index = 0
+        send_list = send.tolist()
+        for j, k in enumerate(k_list):
+            if resync_at and j in resync_at:
+                checker.resync()
+            check(k, inputs_list[j], outputs_list[j])
+            view.timestamp = t_ks[j]
+            view.arbitration_id = current_id
+            view.data = current_bytes[8 * j:8 * j + current_length]
+            check_frame(k, view)  # type: ignore[arg-type]
+            if send_list[j]:
+                view.arbitration_id = status_id
+                view.data = status_bytes[8 * status_index:8 * status_index + status_length]
+                status_index += 1
+                check_frame(k, view)  # type: ignore[arg-type]
+
+    def _compare(self, ks: I64, t_ks: list[float], outputs_list: list[Any],
+                 current_words: U64 | None,
+                 compare_events: list[tuple[int, tuple[Any, ...]]]) -> None:
+        comparator = self.comparator
+        if comparator is None:
+            return
+        events = self.pending_compare + compare_events
+        self.pending_compare = []
+        n = ks.shape[0]
+        decoded: list[tuple[float, ...] | None] = []
+        if n and current_words is not None:
+            length = self.own_currents.length
+            verdicts = self.own_currents.check(
+                np.array(t_ks, np.float64), np.full(n, length, np.int64),
+                np.full(n, length, np.int64), current_words)
+            rows = verdicts.values.tolist()
+            accepted = (verdicts.codes == 0).tolist()
+            decoded = [tuple(row) if ok else None for row, ok in zip(rows, accepted, strict=True)]
+        e = 0
+        k_list = ks.tolist()
+        for j in range(n):
+            while e < len(events) and events[e][0] <= j:
+                _apply(comparator, events[e][1])
+                e += 1
+            outputs = outputs_list[j]
+            currents = decoded[j]
+            comparator.rerun(k_list[j], t_ks[j],
+                             None if currents is None else currents[:4],  # type: ignore[arg-type]
+                             int(outputs.state), int(outputs.fault_flags) & 0xFFFF)
+        # Fed after this batch's last cycle: before the next batch's first cycle.
+        self.pending_compare = [(0, call) for _pos, call in events[e:]]
+
+
+class _Events:
+    """Input frames to put into the port, sorted by the cycle position they are fed before."""
+
+    def __init__(self, positions: I64, slots: list[int], values: list[Any],
+                 times: list[Any]) -> None:
+        self.positions = positions
+        self.slots = slots
+        self.values = values
+        self.times = times
+
+    @classmethod
+    def none(cls) -> _Events:
+        return cls(np.empty(0, np.int64), [], [], [])
+
+
+def _apply(comparator: Comparator, call: tuple[Any, ...]) -> None:
+    kind, cycle, payload = call
+    if kind == "currents":
+        comparator.recorded_currents(cycle, payload)
+    else:
+        comparator.recorded_status(cycle, payload[0], payload[1])
+
+
+def _count_rejections(rejections: Any, prefix: str, codes: npt.NDArray[np.int8]) -> None:
+    for code, count in enumerate(np.bincount(codes, minlength=7).tolist()):
+        if code and count:
+            rejections[prefix + REASONS[code - 1].value] += count
+
+
+def _floats(values: Iterable[Any]) -> F64:
+    """Values as float64; anything float() refuses becomes NaN (the sender's default)."""
+    items = list(values)
+    try:
+        return np.array(items, np.float64)
+    except (TypeError, ValueError, OverflowError):
+        clean = []
+        for value in items:
+            try:
+                clean.append(float(value))
+            except (TypeError, ValueError, OverflowError):
+                clean.append(math.nan)
+        return np.array(clean, np.float64)
+
+
+class _Discard:
+    """A batch writer that keeps nothing (a replay without ``--output``)."""
+
+    def write_batch(self, timestamps_s: F64, arbitration_ids: I64, lengths: I64,
+                    words: U64, extended: B) -> None:
+        return None
+
+
+DISCARD: Final = _Discard()
