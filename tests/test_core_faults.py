@@ -151,7 +151,7 @@ def test_latched_repress_while_sensor_still_faulty_does_not_clear() -> None:
     assert results[-1].outputs.fault_flags & FaultFlag.LATCHED
 
 
-@pytest.mark.parametrize("bits", [int(FaultFlag.OVERRUN), int(FaultFlag.BUS_ERROR), 1 << 20])
+@pytest.mark.parametrize("bits", [int(FaultFlag.RUNTIME_FAULT), 1 << 20])
 def test_external_fault_forces_safe_while_set_with_auto_exit(bits: int) -> None:
     """External faults give SAFE (all closed) as long as they are set; auto exit after, once
     the joystick has been back in neutral."""
@@ -171,7 +171,7 @@ def test_external_fault_latched_until_neutral_repress() -> None:
     """With latched exit an external fault keeps SAFE after it clears, until re-press."""
     ctrl = make_controller(cfg(faults={"exit": "latched"}))
     seq = [
-        good_inputs(0, 50.0, 10e3, external_faults=int(FaultFlag.OVERRUN)),
+        good_inputs(0, 50.0, 10e3, external_faults=int(FaultFlag.RUNTIME_FAULT)),
         good_inputs(1, 50.0, 10e3),
         good_inputs(2, 0.0, 10e3, enable=False),
         good_inputs(3, 0.0, 10e3, enable=True),

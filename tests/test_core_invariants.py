@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from cps_controller.config import CpsConfig
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import ControlState, FaultFlag, Inputs
-from test_core_support import MAP_PATH, make_config, make_controller, run
+from test_core_support import CHECKS_ON, MAP_PATH, make_config, make_controller, run
 
 any_float = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
@@ -56,7 +56,8 @@ def input_sequences(draw: st.DrawFn) -> list[Inputs]:
 
 CONFIGS: list[CpsConfig] = [
     make_config(),
-    make_config(supply={"source": "measured"}, faults={"exit": "latched"}),
+    make_config(faults=CHECKS_ON),
+    make_config(supply={"source": "measured"}, faults={"exit": "latched", **CHECKS_ON}),
     make_config(faults={"chamber_sensor_policy": "safe"}, transitions={"enabled": False}),
     make_config(valves={"characteristic": "map", "map_file": str(MAP_PATH)}),
 ]

@@ -57,14 +57,19 @@ def test_supply_side_pa_gets_zero_ma_when_chamber_a_is_above_supply() -> None:
 
 
 def test_supply_side_pa_closes_at_once_when_dp_vanishes_mid_motion() -> None:
-    """A metering PA that was open closes in the very cycle p_A reaches p_S (no ramp-down)."""
-    ctrl = make_controller(cfg(transitions={"enabled": False}))
+    """A metering PA that was open closes (no ramp-down) in the cycle p_A at p_S has passed the
+    median-of-3 spike filter: the second reading at p_S; with the filter off, the first."""
     force = 45e3  # I_F, p_A about 155 bar
     seq = [good_inputs(k, 80.0, force) for k in range(5)]
-    seq.append(good_inputs(5, 80.0, pressure_a_pa=P_S, pressure_b_pa=P_T))
-    results = run(ctrl, seq)
+    seq += [good_inputs(k, 80.0, pressure_a_pa=P_S, pressure_b_pa=P_T) for k in (5, 6)]
+    filtered = make_controller(cfg(transitions={"enabled": False},
+                                   faults={"spike_filter": True}))
+    results = run(filtered, seq)
     assert results[4].outputs.state is S.I_F and results[4].outputs.current_pa_ma > 0.0
-    assert results[5].outputs.current_pa_ma == 0.0
+    assert results[5].outputs.current_pa_ma > 0.0  # one reading is a spike to the filter
+    assert results[6].outputs.current_pa_ma == 0.0
+    unfiltered = make_controller(cfg(transitions={"enabled": False}))
+    assert run(unfiltered, seq)[5].outputs.current_pa_ma == 0.0
 
 
 def test_supply_side_pb_gets_zero_ma_in_iii_when_chamber_b_is_above_supply() -> None:
@@ -236,7 +241,7 @@ def test_after_external_safe_the_drive_waits_in_o_for_neutral_with_latched_flag(
     O with LATCHED (all closed) until the joystick has been neutral."""
     ctrl = make_controller(cfg())
     seq = [good_inputs(0, 50.0, 10e3)]
-    seq.append(good_inputs(1, 50.0, 10e3, external_faults=int(F.OVERRUN)))
+    seq.append(good_inputs(1, 50.0, 10e3, external_faults=int(F.RUNTIME_FAULT)))
     seq += [good_inputs(k, 50.0, 10e3) for k in range(2, 6)]
     seq.append(good_inputs(6, 0.0, 10e3))
     seq.append(good_inputs(7, 50.0, 10e3))
@@ -262,7 +267,7 @@ def test_after_chamber_safe_policy_recovery_waits_for_neutral() -> None:
 def test_latched_safe_needs_enable_release_and_repress_even_when_neutral() -> None:
     """Latched exit: neutral alone with enable held does not restart after an external SAFE."""
     ctrl = make_controller(cfg(faults={"exit": "latched"}))
-    seq = [good_inputs(0, 50.0, 10e3, external_faults=int(F.BUS_ERROR))]
+    seq = [good_inputs(0, 50.0, 10e3, external_faults=int(F.RUNTIME_FAULT))]
     seq += [good_inputs(k, 0.0, 10e3) for k in (1, 2)]  # neutral, enable still held
     seq.append(good_inputs(3, 50.0, 10e3))
     seq.append(good_inputs(4, 0.0, 10e3, enable=False))
@@ -338,19 +343,20 @@ def test_latched_chamber_fault_clears_after_recovery_cycles_and_repress() -> Non
 # --- 7. unknown external bits --------------------------------------------------------------
 
 
-def test_unknown_external_fault_bit_shows_as_bus_error() -> None:
-    """An external fault bit FaultFlag does not define forces SAFE and shows BUS_ERROR."""
+def test_unknown_external_fault_bit_shows_as_runtime_fault() -> None:
+    """An external fault bit FaultFlag does not define forces SAFE and shows RUNTIME_FAULT."""
     ctrl = make_controller(cfg())
     out = run(ctrl, [good_inputs(0, 50.0, 10e3, external_faults=1 << 20)])[-1].outputs
     assert out.state is S.SAFE
-    assert out.fault_flags & F.BUS_ERROR and not out.fault_flags & ~ALL
+    assert out.fault_flags & F.RUNTIME_FAULT and not out.fault_flags & ~ALL
 
 
 def test_known_external_fault_bit_is_shown_as_itself() -> None:
-    """OVERRUN from the shell is shown as OVERRUN, without BUS_ERROR."""
+    """RUNTIME_FAULT from the shell is shown as RUNTIME_FAULT, and no other bit is added."""
     ctrl = make_controller(cfg())
-    out = run(ctrl, [good_inputs(0, 50.0, 10e3, external_faults=int(F.OVERRUN))])[-1].outputs
-    assert out.fault_flags & F.OVERRUN and not out.fault_flags & F.BUS_ERROR
+    out = run(ctrl, [good_inputs(0, 50.0, 10e3, external_faults=int(F.RUNTIME_FAULT))])[-1].outputs
+    assert out.fault_flags & F.RUNTIME_FAULT
+    assert not out.fault_flags & F.HYDRAULIC_PLAUSIBILITY
 
 
 # --- 8. joystick tolerance reachable from the bus ------------------------------------------

@@ -45,14 +45,26 @@ F_FORCE = P_S * A_P - P_T * A_R
 F_MIN = P_T * A_P - P_S * A_R
 
 
+#: The configured defaults of the reading filters and hydraulic checks, and their test-off values.
+CHECKS_ON: dict[str, Any] = {"spike_filter": True, "plausibility_checks": True,
+                             "frozen_reading_ms": 400.0}
+CHECKS_OFF: dict[str, Any] = {"spike_filter": False, "plausibility_checks": False,
+                              "frozen_reading_ms": 60_000.0}
+
+
 def make_config(**sections: dict[str, Any]) -> CpsConfig:
     """Table A1a with the given sections merged in (section -> {key: value}).
 
     The power-up neutral lock is off unless a test asks for it: most tests deflect the joystick
-    from the first cycle (the lock has its own tests).
+    from the first cycle (the lock has its own tests). So are the spike filter, the
+    frozen-reading detector and the hydraulic plausibility checks (:data:`CHECKS_ON` turns them
+    back on): most tests feed constant, physically inconsistent readings in single-cycle steps
+    (tests/test_core_plausibility.py tests them, the lockstep tests run them as shipped).
     """
     data = copy.deepcopy(TABLE_A1A)
-    data.setdefault("faults", {}).setdefault("neutral_at_start", False)
+    faults = data.setdefault("faults", {})
+    faults.setdefault("neutral_at_start", False)
+    faults.update(CHECKS_OFF)
     for name, values in sections.items():
         data.setdefault(name, {}).update(values)
     return config_from_dict(data, "test", REPO / "config")

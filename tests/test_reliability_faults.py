@@ -191,20 +191,66 @@ def test_a_drift_below_the_plausible_minimum_is_caught_in_the_cycle_it_crosses()
     assert_safe(result)
 
 
-def test_a_drift_to_zero_goes_unnoticed_with_the_default_minimum_of_0_bar() -> None:
-    """With pressure_min_bar = 0 (default) the same drift never raises SENSOR_A: the reading
-    is clamped to 0 bar by the sender and 0 is 'plausible' (open item)."""
+def test_a_drift_to_zero_is_caught_by_the_default_plausible_minimum() -> None:
+    """drift=-300bar/s with the default faults.pressure_min_bar (0.5 bar a): SENSOR_A and
+    FALLBACK in the first cycle whose received p_A is below it (the sender clamps at 0 bar)."""
     result = run(f"chamber_a:drift=-300bar/s@{T_FAULT_S}")
-    assert [t for t, p in decoded_chamber(result) if p == 0.0]  # the reading did reach 0 bar
+    low_bar = result.cfg.faults.pressure_min_bar
+    assert low_bar > 0.0
+    low = [t for t, p in decoded_chamber(result) if t >= T_FAULT_S and p < low_bar]
+    assert low
+    k = index_at(result, low[0])
+    assert first_cycle(result, has_flag(result, FaultFlag.SENSOR_A)) == k
+    assert int(result.series["state"][k]) == S.FALLBACK
+    assert_safe(result)
+
+
+def test_a_stuck_chamber_reading_in_steady_motion_is_not_a_fault() -> None:
+    """chamber_a:stuck in steady motion (v_d and state unchanged): the true p_A is constant too
+    and the simulated transducer is noise-free, so a frozen reading is no evidence (by design,
+    faults.frozen_*); no flag, the invariants hold."""
+    result = run(f"chamber_a:stuck@{T_FAULT_S}")
     assert first_cycle(result, has_flag(result, FaultFlag.SENSOR_A)) == -1
     assert_safe(result)
 
 
-def test_a_stuck_chamber_reading_in_steady_motion_is_not_detected() -> None:
-    """chamber_a:stuck: the frozen reading stays plausible and no flag is raised (open item:
-    the core has no frozen-signal detector); the invariants still hold."""
-    result = run(f"chamber_a:stuck@{T_FAULT_S}")
-    assert first_cycle(result, has_flag(result, FaultFlag.SENSOR_A)) == -1
+SLOWDOWN = ("scenario.duration_s=2.6",
+            "scenario.trajectory.segments=[{t_s=0.5,value=150.0,ramp_s=0.2},"
+            "{t_s=1.6,value=80.0,ramp_s=0.1}]")
+
+
+@pytest.mark.parametrize(("sensor", "flag"), [("chamber_a", FaultFlag.SENSOR_A),
+                                              ("chamber_b", FaultFlag.SENSOR_B)])
+def test_a_stuck_chamber_reading_is_caught_once_the_command_changes(
+        sensor: str, flag: FaultFlag) -> None:
+    """sensor:stuck at T, then v_d 150 -> 80 mm/s from 1.6 s over 0.1 s: SENSOR_x and FALLBACK
+    faults.frozen_reading_ms after v_d has moved by faults.frozen_excitation_mm_s, give or take
+    one joystick period (the joystick frame samples the ramp every 10 ms) and a cycle."""
+    result = run(f"{sensor}:stuck@{T_FAULT_S}", *SLOWDOWN)
+    f = result.cfg.faults
+    excited_s = 1.6 + 0.1 * f.frozen_excitation_mm_s / (150.0 - 80.0)
+    k = first_cycle(result, has_flag(result, flag))
+    expected = index_at(result, excited_s + f.frozen_reading_ms * 1e-3)
+    assert expected - 1 <= k <= expected + cycles(result, 0.010) + 1
+    assert int(result.series["state"][k]) == S.FALLBACK
+    assert_safe(result)
+
+
+def test_in_range_spikes_change_the_state_only_when_two_come_in_a_row() -> None:
+    """spikes=80bar on p_A (one reading in 20, +-80 bar): the median-of-3 filter passes no single
+    spike, so every change out of the undisturbed state I_R happens in a cycle whose reading and
+    the one before are both spikes (measured: one such pair in 0.7 s)."""
+    result = run(f"chamber_a:spikes=80bar@{T_FAULT_S}")
+    readings = {index_at(result, t): p for t, p in decoded_chamber(result)}
+    true_bar = result.series["p_a_bar"]
+    states = result.series["state"]
+
+    def spiked(k: int) -> bool:
+        return abs(readings[k] - true_bar[k]) > 40.0
+
+    changes = [k for k in range(index_at(result, T_FAULT_S), len(states))
+               if int(states[k - 1]) == S.I_R and int(states[k]) != S.I_R]
+    assert all(spiked(k) and spiked(k - 1) for k in changes), changes
     assert_safe(result)
 
 
@@ -299,10 +345,10 @@ def test_a_failed_send_goes_safe_from_the_next_cycle_until_the_bus_is_reopened()
     assert result.summary["bus_errors"] == 1
     assert result.summary["bus_down_cycles"] == down
     for k in range(k0 + 1, k0 + 1 + down):
-        assert int(result.series["fault_flags"][k]) & FaultFlag.BUS_ERROR
+        assert int(result.series["fault_flags"][k]) & FaultFlag.RUNTIME_FAULT
         assert int(result.series["state"][k]) == S.SAFE
         assert all_closed(result)(k)
-    assert not int(result.series["fault_flags"][k0 + 1 + down]) & FaultFlag.BUS_ERROR
+    assert not int(result.series["fault_flags"][k0 + 1 + down]) & FaultFlag.RUNTIME_FAULT
     assert result.summary["plant_rx"]["driver_timeout_cycles"] > 0
     assert_safe(result)
 
@@ -354,20 +400,67 @@ def test_a_supply_collapse_under_load_is_reported_and_the_inlet_closes() -> None
     assert_safe(result)
 
 
-def test_a_poppet_stuck_open_is_not_detected_and_overspeeds() -> None:
-    """valve:PA:stuck_open: the piston runs faster than commanded and no flag names the valve
-    (open item, RELIABILITY.md); the controller's own outputs still keep the invariants."""
-    result = run(f"valve:PA:stuck_open@{T_FAULT_S}")
-    v_d = result.series["v_desired_mm_s"][-1]
-    assert result.series["v_mm_s"][-1] > 1.2 * v_d
-    assert result.summary["faults"] == [] or set(result.summary["faults"]) <= {
-        "CROSSOVER", "METERING_SATURATED", "FORCE_OUT_OF_BAND"}
+LATENCY_S = 0.4  # required: a stuck poppet reported within this of T (3 t_V + persistence)
+
+
+@pytest.mark.parametrize(("spec", "check", "suspect"), [
+    ("valve:BT:stuck_open", "valve_line", "BT"),
+    ("valve:PB:stuck_closed", "valve_line", "PB"),
+    ("valve:PA:stuck_open", "motion_overspeed", "PA"),
+    ("valve:PA:stuck_closed", "motion_stall", "PA"),
+    ("valve:AT:stuck_open", "motion_against", ""),
+])
+def test_a_stuck_poppet_is_reported_and_the_drive_goes_safe_until_neutral(
+        spec: str, check: str, suspect: str) -> None:
+    """A poppet stuck open or closed in I_R: HYDRAULIC_PLAUSIBILITY within LATENCY_S of T, a
+    plausibility_fault event naming the check (and the suspect valve), and SAFE with all four
+    valves at 0 mA from that cycle on while the operator keeps the joystick deflected."""
+    result = run(f"{spec}@{T_FAULT_S}")
+    k = first_cycle(result, has_flag(result, FaultFlag.HYDRAULIC_PLAUSIBILITY))
+    assert 0 <= k <= index_at(result, T_FAULT_S + LATENCY_S)
+    n = len(result.series["t_s"])
+    assert all(in_state(result, S.SAFE)(j) and all_closed(result)(j) for j in range(k, n))
+    events = [e for e in result.events if e.kind == "plausibility_fault"]
+    assert len(events) == 1 and events[0].cycle == k
+    assert events[0].fields["check"] == check
+    assert any(suspect in text for text in events[0].fields["suspects"])  # type: ignore[attr-defined]
     assert_safe(result)
 
 
-def test_a_poppet_stuck_closed_stops_the_drive_and_saturates_the_metering() -> None:
-    """valve:PA:stuck_closed while extending: no inflow, the piston stops; the core sees only
-    its metering valve saturating or the force leaving the band (no valve-specific flag)."""
-    result = run(f"valve:PA:stuck_closed@{T_FAULT_S}")
-    assert abs(result.series["v_mm_s"][-1]) < 0.2 * result.series["v_desired_mm_s"][-1]
+def test_a_poppet_stuck_open_at_the_outlet_is_reported_but_the_load_is_not_held() -> None:
+    """valve:AT:stuck_open under 20 kN compressive: reported (SAFE) within LATENCY_S, but with A
+    drained through the stuck seat no closed valve can hold the load: the rod keeps sinking
+    (open item: needs a load-holding valve or a stuck-valve-specific reaction)."""
+    result = run(f"valve:AT:stuck_open@{T_FAULT_S}")
+    k = first_cycle(result, has_flag(result, FaultFlag.HYDRAULIC_PLAUSIBILITY))
+    assert 0 <= k <= index_at(result, T_FAULT_S + LATENCY_S)
+    assert result.series["x_mm"][-1] < result.series["x_mm"][k] - 50.0
+
+
+def test_a_chamber_sensor_drifting_on_the_open_line_is_caught_by_the_valve_line_check() -> None:
+    """chamber_b:drift=50bar/s in I_R (B open to p_S through PB): HYDRAULIC_PLAUSIBILITY once the
+    reading is faults.valve_check_threshold_bar plus the open valve's loss off p_S and has stayed
+    so for valve_check_persist_ms (+2 cycles); the event lists sensor B as a suspect."""
+    result = run(f"chamber_b:drift=50bar/s@{T_FAULT_S}")
+    f = result.cfg.faults
+    k = first_cycle(result, has_flag(result, FaultFlag.HYDRAULIC_PLAUSIBILITY))
+    loss_bar = 3.0  # fully open PB at 150 mm/s: 2.3 bar
+    bound_s = T_FAULT_S + (f.valve_check_threshold_bar + loss_bar) / 50.0 + (
+        f.valve_check_persist_ms * 1e-3)
+    assert 0 <= k <= index_at(result, bound_s) + 2
+    event = next(e for e in result.events if e.kind == "plausibility_fault")
+    assert "sensor B" in event.fields["suspects"]  # type: ignore[operator]
     assert_safe(result)
+
+
+def test_without_position_frames_the_motion_checks_are_off_but_the_valve_line_check_runs() -> None:
+    """A machine without the cord sensor (drop:position from t = 0): a stuck-open metering valve
+    (PA) goes unreported (motion only), a stuck-open BT is still reported by the valve line."""
+    scenario, cfg = load_run("joystick_loss", list(BASE))
+    pa = run_lockstep(scenario, cfg, faults=["drop:position@0", f"valve:PA:stuck_open@{T_FAULT_S}"])
+    assert first_cycle(pa, has_flag(pa, FaultFlag.HYDRAULIC_PLAUSIBILITY)) == -1
+    bt = run_lockstep(scenario, cfg, faults=["drop:position@0", f"valve:BT:stuck_open@{T_FAULT_S}"])
+    k = first_cycle(bt, has_flag(bt, FaultFlag.HYDRAULIC_PLAUSIBILITY))
+    assert 0 <= k <= index_at(bt, T_FAULT_S + LATENCY_S)
+    assert_safe(pa)
+    assert_safe(bt)

@@ -92,7 +92,7 @@ def test_compute_past_the_period_is_an_overrun() -> None:
 
 
 def test_consecutive_overruns_raise_the_overrun_fault_and_on_time_cycles_clear_it() -> None:
-    """safe_after consecutive overruns set FaultFlag.OVERRUN; as many good cycles clear it."""
+    """safe_after consecutive overruns set FaultFlag.RUNTIME_FAULT; as many good cycles clear it."""
     clock = SimulatedClock()
     executor = make_executor(clock, safe_after=3)
     long_ns = PERIOD_NS * 2
@@ -101,8 +101,8 @@ def test_consecutive_overruns_raise_the_overrun_fault_and_on_time_cycles_clear_i
     flags = [faults for *_, faults in body.ticks]
     # The third long compute ends cycle 4; the fault is in force from cycle 5 on.
     assert flags[:5] == [0, 0, 0, 0, 0]
-    assert flags[5] == FaultFlag.OVERRUN
-    assert flags[5:8] == [FaultFlag.OVERRUN] * 3
+    assert flags[5] == FaultFlag.RUNTIME_FAULT
+    assert flags[5:8] == [FaultFlag.RUNTIME_FAULT] * 3
     assert flags[8:] == [0] * 4
     assert executor.counters.overrun_fault_raised == 1
 

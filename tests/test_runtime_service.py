@@ -172,7 +172,7 @@ def test_a_send_error_raises_bus_error_and_the_bus_is_reopened_after_the_delay(r
     assert rig.service.counters.bus_errors == 1
     assert rig.bus.closed
     flagged = [i for i, inputs in enumerate(rig.controller.inputs)
-               if inputs.external_faults & FaultFlag.BUS_ERROR]
+               if inputs.external_faults & FaultFlag.RUNTIME_FAULT]
     # 100 ms at 1.5 ms per cycle: the fault lasts 66-68 cycles, then the new bus takes over.
     assert 66 <= len(flagged) <= 68
     assert flagged == list(range(flagged[0], flagged[-1] + 1))
@@ -186,7 +186,7 @@ def test_a_receive_error_is_counted_like_a_send_error(rig: Rig) -> None:
     rig.bus.fail_recv = True
     rig.service.run(max_cycles=3)
     assert rig.service.counters.bus_errors == 1
-    assert rig.controller.inputs[0].external_faults & FaultFlag.BUS_ERROR
+    assert rig.controller.inputs[0].external_faults & FaultFlag.RUNTIME_FAULT
 
 
 def test_a_bus_that_fails_to_reopen_is_retried_at_the_delay_and_the_loop_goes_on(
@@ -198,7 +198,7 @@ def test_a_bus_that_fails_to_reopen_is_retried_at_the_delay_and_the_loop_goes_on
     assert rig.service.counters.bus_reopen_failures == 2
     assert rig.service.counters.bus_reopens == 1
     assert len(rig.controller.inputs) == 400
-    assert not rig.controller.inputs[-1].external_faults & FaultFlag.BUS_ERROR
+    assert not rig.controller.inputs[-1].external_faults & FaultFlag.RUNTIME_FAULT
 
 
 def test_an_exception_in_the_core_sends_zero_currents_and_the_loop_continues(rig: Rig) -> None:
@@ -215,7 +215,7 @@ def test_an_exception_in_the_core_sends_zero_currents_and_the_loop_continues(rig
 
 
 def test_overrun_fault_reaches_the_core_as_an_external_fault() -> None:
-    """After safe_after consecutive stalls the core's inputs carry FaultFlag.OVERRUN."""
+    """After safe_after consecutive stalls the core's inputs carry FaultFlag.RUNTIME_FAULT."""
     clock = SimulatedClock()
     bus = FakeBus()
     executor = CyclicExecutor(clock, PERIOD_NS, 500_000, 2, CycleStats(100), 10**9)
@@ -227,7 +227,7 @@ def test_overrun_fault_reaches_the_core_as_an_external_fault() -> None:
     service.run(max_cycles=6)
     faults = [inputs.external_faults for inputs in controller.inputs]
     assert faults[:3] == [0, 0, 0]
-    assert faults[3] == FaultFlag.OVERRUN
+    assert faults[3] == FaultFlag.RUNTIME_FAULT
     service.shutdown()
 
 

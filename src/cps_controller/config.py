@@ -194,6 +194,10 @@ class TimeoutsConfig(_Model):
     joystick_ms: float = Field(default=50.0, gt=0, le=10_000)
     chamber_pressures_ms: float = Field(default=10.0, gt=0, le=10_000)
     supply_pressures_ms: float = Field(default=50.0, gt=0, le=10_000)
+    position_ms: float = Field(
+        default=10.0, gt=0, le=10_000,
+        description="CPS_Position older than this: the motion checks do not run",
+    )
 
     @property
     def joystick_s(self) -> float:
@@ -206,6 +210,10 @@ class TimeoutsConfig(_Model):
     @property
     def supply_pressures_s(self) -> float:
         return self.supply_pressures_ms * MS_TO_S
+
+    @property
+    def position_s(self) -> float:
+        return self.position_ms * MS_TO_S
 
 
 class E2EConfig(_Model):
@@ -229,7 +237,13 @@ class FaultExit(StrEnum):
 
 
 class FaultsConfig(_Model):
-    """Sensor supervision and the reaction to a chamber-pressure fault."""
+    """Sensor supervision, hydraulic plausibility and the reaction to their faults.
+
+    Chamber readings: range ``[pressure_min_bar, pressure_max_bar]``, frozen readings
+    (``frozen_*``), the median-of-3 spike filter. Hydraulic plausibility (``valve_check_*``,
+    ``motion_*``; docs in core/plausibility.py): a persistent excess raises
+    HYDRAULIC_PLAUSIBILITY, and the drive goes SAFE until the joystick is seen neutral.
+    """
 
     chamber_sensor_policy: SensorFaultPolicy = SensorFaultPolicy.FALLBACK
     exit: FaultExit = FaultExit.AUTO
@@ -247,8 +261,70 @@ class FaultsConfig(_Model):
         default=3, ge=1, le=1000,
         description="consecutive rejected chamber frames that mark both chamber sensors faulty",
     )
-    pressure_min_bar: float = Field(default=0.0, ge=0, le=500, description="plausible minimum")
+    pressure_min_bar: float = Field(
+        default=0.5, ge=0, le=500,
+        description="plausible minimum (absolute): the sender clamps negative readings to 0 bar, "
+        "and a chamber below 0.5 bar a is cavitating or its transducer failed low",
+    )
     pressure_max_bar: float = Field(default=450.0, gt=0, le=500, description="sensor range top")
+    spike_filter: bool = Field(
+        default=True,
+        description="median of the last three in-range chamber readings feeds force and "
+        "metering, so a single spike never changes the state (one cycle of delay)",
+    )
+    frozen_reading_ms: float = Field(
+        default=400.0, gt=0, le=60_000,
+        description="a chamber reading bit-identical for this long, counted only in a moving "
+        "state while v_d differs by frozen_excitation_mm_s from, or the state differs from, "
+        "those at the start of the run -> SENSOR_A / SENSOR_B (healthy runs: <= 165 ms)",
+    )
+    frozen_excitation_mm_s: float = Field(
+        default=30.0, gt=0, le=5000,
+        description="change of v_d since a reading froze that must change a real pressure",
+    )
+    plausibility_checks: bool = Field(
+        default=True,
+        description="valve-line and motion checks (HYDRAULIC_PLAUSIBILITY -> SAFE until the "
+        "joystick is neutral)",
+    )
+    plausibility_settle_t_v: float = Field(
+        default=3.0, ge=0, le=1000,
+        description="settling after a state change before the valve-line and motion-error "
+        "checks count, in valve response times t_V",
+    )
+    valve_check_threshold_bar: float = Field(
+        default=20.0, gt=0, le=500,
+        description="fully open valve: |p_chamber - p_line| minus the open valve's loss at the "
+        "expected speed beyond this is an excess (healthy max 8.3 bar, stuck valves 27-73 bar)",
+    )
+    valve_check_persist_ms: float = Field(
+        default=30.0, ge=0, le=60_000, description="excess lasting this long -> fault",
+    )
+    motion_against_allowance_mm_s: float = Field(
+        default=20.0, ge=0, le=5000,
+        description="speed against the commanded direction not counted as travel",
+    )
+    motion_against_travel_mm: float = Field(
+        default=20.0, gt=0, le=10_000,
+        description="travel against the commanded direction (beyond the allowance, since the "
+        "direction was entered) -> fault (healthy max 8.8 mm at IV -> I_R with 500 kg)",
+    )
+    motion_error_abs_mm_s: float = Field(
+        default=30.0, ge=0, le=5000,
+        description="speed error tolerated, fixed part, against v_d through the valve lag t_V",
+    )
+    motion_error_rel_percent: float = Field(
+        default=30.0, ge=0, le=1000, description="speed error tolerated, part of |v_d| (lagged)",
+    )
+    motion_error_travel_mm: float = Field(
+        default=10.0, gt=0, le=10_000,
+        description="travel beyond the tolerated speed error (settled Table 1 state, metering "
+        "in reach) -> fault: overspeed or stall",
+    )
+    motion_end_margin_mm: float = Field(
+        default=5.0, ge=0, le=10_000,
+        description="no speed-error check this close to an end stop (the rod stops there)",
+    )
 
     @model_validator(mode="after")
     def _range_ordered(self) -> FaultsConfig:
@@ -440,7 +516,7 @@ class CpsConfig(_Model):
                     f"dither.amplitude_ma = {self.dither.amplitude_ma} exceeds half the "
                     f"proportional range ({0.5 * span_ma:.0f} mA)"
                 )
-        for field in ("joystick_ms", "chamber_pressures_ms", "supply_pressures_ms"):
+        for field in ("joystick_ms", "chamber_pressures_ms", "supply_pressures_ms", "position_ms"):
             timeout_ms = getattr(self.timeouts, field)
             if timeout_ms < self.cycle.period_ms:
                 raise ValueError(

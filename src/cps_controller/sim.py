@@ -126,7 +126,7 @@ def load_run(
 INVARIANT_FLAG = "INVARIANT_VIOLATION"
 MAX_LISTED = 1000  # states / transitions / events listed in a result, then only counted
 COUNTER_CHECK_CYCLES = 64  # how often the port and node counters are checked for monotony
-_BUS_ERROR = int(FaultFlag.BUS_ERROR)
+_BUS_ERROR = int(FaultFlag.RUNTIME_FAULT)
 
 
 def scenario_faults(scenario: Scenario, extra: Sequence[str | FaultSpec] = ()) -> list[FaultSpec]:

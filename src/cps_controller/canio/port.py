@@ -68,8 +68,9 @@ class InputPort:
     """Classifies, checks and decodes received frames; assembles ``Inputs`` per cycle.
 
     Values keep the latest accepted frame of each group. Ages count from the time of the last
-    accepted frame of that group (``inf`` if none). Position frames are checked and counted but
-    are not part of ``Inputs``; frames of our own outputs are counted as ``own_output``.
+    accepted frame of that group (``inf`` if none). Position frames fill ``Inputs.position_m``,
+    ``velocity_m_s`` and ``position_age_s``; frames of our own outputs are counted as
+    ``own_output``.
     """
 
     def __init__(self, contract: Contract, cfg: CpsConfig | None = None) -> None:
@@ -96,14 +97,15 @@ class InputPort:
         self._chamber = self._slot_of["chamber"]
         self._supply = self._slot_of["supply"]
         self._position = self._slot_of["position"]
-        # Latest accepted values per slot in the group's role order (None before the first);
-        # the position slot keeps the checked payload word instead: nobody reads the values
-        # every cycle, so they are decoded only when asked for (:meth:`latest`).
+        # Latest accepted values per slot in the group's role order (None before the first).
         self._latest: list[tuple[float, ...] | int | None] = [None] * len(self._groups)
         self._time_s: list[float | None] = [None] * len(self._groups)
         self._rejected_since: list[bool] = [False] * len(self._groups)
         self._receiver_of_slot = [self._receivers[contract.message(g).frame_id]
                                   for g in self._groups]
+        position_roles = self._receiver_of_slot[self._position].roles
+        self._position_index = position_roles.index("position")
+        self._velocity_index = position_roles.index("velocity")
 
     def feed(self, msg: can.Message, time_s: float) -> None:
         """Take one received frame seen at ``time_s`` (s, the shell's clock). Never raises."""
@@ -129,11 +131,7 @@ class InputPort:
                 counters.unknown_id += 1
             return
         receiver, slot, group = entry
-        result: tuple[float, ...] | int | Rejected
-        if slot == self._position:
-            result = receiver.accept_word(msg, time_s)  # checked and counted, not decoded
-        else:
-            result = receiver.accept_tuple(msg, time_s)
+        result: tuple[float, ...] | Rejected = receiver.accept_tuple(msg, time_s)
         if type(result) is Rejected:
             reason = result.reason.value
             setattr(counters, reason, getattr(counters, reason) + 1)
@@ -169,6 +167,7 @@ class InputPort:
         joystick = latest[self._joystick]
         chamber = latest[self._chamber]
         supply = latest[self._supply]
+        position = latest[self._position]
         if joystick is None:
             deflection, enable = 0.0, False
         else:
@@ -190,9 +189,15 @@ class InputPort:
             pt = supply[1] * BAR_TO_PA  # type: ignore[index]
             ss = int(supply[2])  # type: ignore[index]
             st = int(supply[3])  # type: ignore[index]
+        if position is None:
+            x_m = v_m_s = _NAN
+        else:
+            x_m = position[self._position_index] * _MM_TO_M  # type: ignore[index]
+            v_m_s = position[self._velocity_index] * _MM_TO_M  # type: ignore[index]
         t_j = times[self._joystick]
         t_c = times[self._chamber]
         t_s = times[self._supply]
+        t_p = times[self._position]
         j, c, s = self._joystick, self._chamber, self._supply
         # Positional construction (field order of Inputs): a NamedTuple built by keyword costs
         # about twice as much, and this runs every cycle.
@@ -204,6 +209,7 @@ class InputPort:
             ps, pt, ss, st,
             INF if t_s is None else time_s - t_s, rejected[s],
             0,
+            x_m, v_m_s, INF if t_p is None else time_s - t_p,
         ))
         for index in range(len(rejected)):
             rejected[index] = False
@@ -211,6 +217,7 @@ class InputPort:
 
 
 _NAN = math.nan
+_MM_TO_M = 1e-3
 _NOT_AVAILABLE = int(SensorStatus.NOT_AVAILABLE)
 _new_tuple = tuple.__new__
 

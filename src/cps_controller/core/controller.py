@@ -19,7 +19,7 @@ One step, in order (each part lives in its own module):
    (0, I_max);
 6. flags and events: ``state_changed``, ``fault_raised`` / ``fault_cleared`` per bit,
    ``crossover_started`` / ``crossover_ended``. ``Inputs.external_faults`` bits that
-   ``FaultFlag`` does not define force SAFE like any external fault and show as BUS_ERROR.
+   ``FaultFlag`` does not define force SAFE like any external fault and show as RUNTIME_FAULT.
 
 ``Outputs.load_force_n`` is NaN whenever the chamber readings are not usable (FALLBACK, and
 SAFE or O during a chamber fault): there is no estimate, and 0 N would look like a real one
@@ -42,23 +42,25 @@ from cps_controller.core.dither import Dither
 from cps_controller.core.fallback import update_fault_memory
 from cps_controller.core.flags import (
     ALL,
-    BUS_ERROR,
     CHAMBER_E2E,
     CHAMBER_STALE,
     CROSSOVER,
     FORCE_OUT_OF_BAND,
+    HYDRAULIC_PLAUSIBILITY,
     JOYSTICK_INVALID,
     JOYSTICK_STALE,
     LATCHED,
     METERING_SATURATED,
     NAMES,
     NO_PRESSURE_DROP,
+    RUNTIME_FAULT,
     SENSOR_A,
     SENSOR_B,
 )
 from cps_controller.core.force import force_bands, load_force_n
 from cps_controller.core.joystick import JoystickMap
 from cps_controller.core.metering import Meter
+from cps_controller.core.plausibility import LineSpec, Plausibility, valve_suspects
 from cps_controller.core.quadrant import (
     AT,
     BT,
@@ -85,8 +87,14 @@ _CHAMBER_FAULT = SENSOR_A | SENSOR_B | CHAMBER_STALE  # bits that enter the faul
 _UNTRUSTED_A = SENSOR_A | CHAMBER_STALE
 _UNTRUSTED_B = SENSOR_B | CHAMBER_STALE
 _SATURATING_MAX = 1 << 30
+_TABLE1_MOVING = frozenset((S.I_R, S.I_F, S.II, S.III, S.IV))
+_MOVING = tuple(s in _TABLE1_MOVING for s in S)  # by state value: a tuple index, no hashing
+# Last cycle's flags under which the valve pattern is not the steady one, or the load is out of
+# the drive's reach: the valve-line and speed-error checks do not count then.
+_EXCUSED = CROSSOVER | METERING_SATURATED | NO_PRESSURE_DROP | FORCE_OUT_OF_BAND
 _NO_EVENTS: tuple[Event, ...] = ()
 _NAN = math.nan
+_new_tuple = tuple.__new__
 
 
 class Controller:
@@ -124,6 +132,15 @@ class Controller:
         self._xo_cycles = self._transitions.crossover_cycles
         self._period_s = cfg.cycle.period_s
         self._specs = STATE_TABLE
+        f = cfg.faults
+        self._p_lo = f.pressure_min_bar * 1e5
+        self._p_hi = f.pressure_max_bar * 1e5
+        self._spike_filter = f.spike_filter
+        self._frozen_cycles = max(1, math.ceil(f.frozen_reading_ms * 1e-3 / self._period_s
+                                               - 1e-9))
+        self._frozen_excitation_m_s = f.frozen_excitation_mm_s * 1e-3
+        self._plaus = Plausibility(cfg, characteristic)
+        self._plaus_enabled = self._plaus.enabled
         # The configured supply is what the step uses unless a plausible measured one is
         # configured: its force bands are built once, not every cycle.
         self._fixed_supply_pa = cfg.supply.supply_pressure_pa
@@ -178,22 +195,130 @@ class Controller:
             if e2e_run >= self._e2e_fault_cycles:
                 e2e_run = self._e2e_fault_cycles
                 cflags |= SENSOR_A | SENSOR_B
-        chamber_fault = (cflags & _CHAMBER_FAULT) != 0
-        try:
-            external = int(inputs.external_faults)
-        except (TypeError, ValueError, OverflowError):  # a shell bug must not stop the cycle
-            external = BUS_ERROR
-        external_active = external != 0
-        flags = supply.flags | jflags | cflags
-        if external_active:
-            flags |= external & ALL
-            if external & ~ALL:  # a bit FaultFlag does not define: show it as a bus error
-                flags |= BUS_ERROR
-
         deflection = inputs.deflection_percent
         enable_now = joystick_usable and bool(inputs.enable)
         enable_prev = bool(inputs.enable) if joystick_usable else state.enable_prev
         neutral = joystick_usable and self._joystick.is_neutral(deflection)
+        v_cmd = self._joystick.velocity_m_s(deflection) if enable_now else 0.0
+
+        # Spike filter and frozen-reading detector on the raw readings (supervision has
+        # judged each raw reading's range already; only in-range readings enter the history).
+        previous = state.state
+        p_a = raw_a = inputs.pressure_a_pa
+        p_b = raw_b = inputs.pressure_b_pa
+        h_a1 = state.hist_a1_pa
+        h_a2 = state.hist_a2_pa
+        h_b1 = state.hist_b1_pa
+        h_b2 = state.hist_b2_pa
+        fz_a_vd, fz_a_state, fz_a_run = state.frozen_a_vd, state.frozen_a_state, state.frozen_a_run
+        fz_b_vd, fz_b_state, fz_b_run = state.frozen_b_vd, state.frozen_b_state, state.frozen_b_run
+        lo = self._p_lo
+        hi = self._p_hi
+        fresh = inputs.chamber_age_s < self._period_s  # a frame new since the last cycle
+        if lo <= raw_a <= hi:
+            if raw_a != h_a1:
+                if fresh:
+                    fz_a_run = 0
+                    fz_a_vd = v_cmd
+                    fz_a_state = previous
+            elif fresh and _MOVING[previous] and fz_a_run < self._frozen_cycles and (
+                previous != fz_a_state or abs(v_cmd - fz_a_vd) >= self._frozen_excitation_m_s
+            ):
+                fz_a_run += 1
+            if h_a2 == h_a2 and self._spike_filter:  # two earlier readings (NaN: not yet)
+                # median of three by comparisons (min/max calls cost more than the rest)
+                low, high = (h_a1, raw_a) if raw_a > h_a1 else (raw_a, h_a1)
+                p_a = low if h_a2 < low else (high if h_a2 > high else h_a2)
+            h_a2 = h_a1
+            h_a1 = raw_a
+        if lo <= raw_b <= hi:
+            if raw_b != h_b1:
+                if fresh:
+                    fz_b_run = 0
+                    fz_b_vd = v_cmd
+                    fz_b_state = previous
+            elif fresh and _MOVING[previous] and fz_b_run < self._frozen_cycles and (
+                previous != fz_b_state or abs(v_cmd - fz_b_vd) >= self._frozen_excitation_m_s
+            ):
+                fz_b_run += 1
+            if h_b2 == h_b2 and self._spike_filter:
+                # median of three by comparisons (min/max calls cost more than the rest)
+                low, high = (h_b1, raw_b) if raw_b > h_b1 else (raw_b, h_b1)
+                p_b = low if h_b2 < low else (high if h_b2 > high else h_b2)
+            h_b2 = h_b1
+            h_b1 = raw_b
+        if fz_a_run >= self._frozen_cycles:
+            cflags |= SENSOR_A
+        if fz_b_run >= self._frozen_cycles:
+            cflags |= SENSOR_B
+
+        chamber_fault = (cflags & _CHAMBER_FAULT) != 0
+        try:
+            external = int(inputs.external_faults)
+        except (TypeError, ValueError, OverflowError):  # a shell bug must not stop the cycle
+            external = RUNTIME_FAULT
+        external_active = external != 0
+        flags = supply.flags | jflags | cflags
+        if external_active:
+            flags |= external & ALL
+            if external & ~ALL:  # a bit FaultFlag does not define: show it as a runtime fault
+                flags |= RUNTIME_FAULT
+
+        # Hydraulic plausibility (plausibility.py), judged on last cycle's valve pattern.
+        plaus = self._plaus
+        latched = state.plausibility_latched
+        if latched and neutral:
+            latched = False
+        valve_run = 0
+        against_m = error_m = 0.0
+        v_ref = state.velocity_ref_m_s
+        events: list[Event] | None = None
+        if self._plaus_enabled and not latched:
+            trip = ""
+            settled = (
+                state.dwell_cycles >= plaus.settle_cycles and not state.fault_flags & _EXCUSED
+            )
+            line = plaus.line_of_state[previous] if settled and not chamber_fault else None
+            deviation_pa = 0.0
+            if line is not None:
+                deviation_pa = (p_a if line.chamber_a else p_b) - (
+                    p_s if line.supply_line else p_t)
+                if abs(deviation_pa) - line.loss_coeff_pa_s2_m2 * v_ref * v_ref > (
+                    plaus.valve_threshold_pa
+                ):
+                    valve_run = state.valve_run + 1
+                    if valve_run >= plaus.valve_persist_cycles:
+                        trip = "valve_line"
+            if inputs.position_age_s <= plaus.position_timeout_s:
+                v = inputs.velocity_m_s
+                d = state.direction
+                if d != 0:
+                    against_m = state.against_m + (-v * d - plaus.against_allowance_m_s) * (
+                        self._period_s)
+                    if not against_m > 0.0:  # also NaN
+                        against_m = 0.0
+                    elif against_m > plaus.against_travel_m and not trip:
+                        trip = "motion_against"
+                if line is not None and (
+                    plaus.position_min_m < inputs.position_m < plaus.position_max_m
+                ):
+                    speed_ref = abs(v_ref)
+                    error_m = state.error_m + (
+                        abs(v - v_ref) - plaus.error_abs_m_s - plaus.error_rel * speed_ref
+                    ) * self._period_s
+                    if not error_m > 0.0:
+                        error_m = 0.0
+                    elif error_m > plaus.error_travel_m and not trip:
+                        vd = v * d
+                        trip = ("motion_against" if vd < 0.0 else
+                                "motion_overspeed" if vd > speed_ref else "motion_stall")
+            if trip:
+                latched = True
+                events = [self._plausibility_event(cycle, trip, previous, line, deviation_pa,
+                                                   inputs, v_ref)]
+                valve_run = 0
+                against_m = error_m = 0.0
+
         if state.sensor_fault or chamber_fault or external_active or state.external_latched:
             memory = update_fault_memory(
                 self._faults_cfg,
@@ -214,12 +339,11 @@ class Controller:
         else:  # the common case: no fault memory to advance
             sensor_fault = external_latched = False
             good_run = 0
-        v_d = self._joystick.velocity_m_s(deflection) if enable_now else 0.0
+        v_d = v_cmd
 
-        previous = state.state
         force = _NAN
         if not chamber_fault:
-            force = load_force_n(inputs.pressure_a_pa, inputs.pressure_b_pa, self._a_p, self._a_r)
+            force = load_force_n(p_a, p_b, self._a_p, self._a_r)
 
         saturated = False
         no_dp = False
@@ -228,10 +352,12 @@ class Controller:
         direction = 0
         c_pa = c_at = c_pb = c_bt = 0.0
         restart_lock = state.restart_lock
-        if external_active or external_latched or (sensor_fault and self._policy_safe):
+        if external_active or external_latched or (sensor_fault and self._policy_safe) or latched:
             new = S.SAFE
             v_d = 0.0
             restart_lock = True
+            if latched:
+                flags |= HYDRAULIC_PLAUSIBILITY | LATCHED
         else:
             if restart_lock:
                 # After a SAFE nothing moves until the operator has let go of the joystick.
@@ -250,7 +376,7 @@ class Controller:
                         direction = 0  # reversal: one cycle with every valve closed
                     else:
                         c_pa, c_at, c_pb, c_bt, metering, meter_valve, saturated, no_dp = (
-                            self._fallback_currents(state, inputs, cflags, v_d, p_s, p_t)
+                            self._fallback_currents(state, p_a, p_b, cflags, v_d, p_s, p_t)
                         )
             else:
                 bands = (
@@ -282,15 +408,15 @@ class Controller:
                         kind = spec.dp_kind
                         supply_side = False
                         if kind is DpKind.SUPPLY_TO_A:
-                            dp = p_s - inputs.pressure_a_pa
+                            dp = p_s - p_a
                             supply_side = True
                         elif kind is DpKind.A_TO_TANK:
-                            dp = inputs.pressure_a_pa - p_t
+                            dp = p_a - p_t
                         elif kind is DpKind.SUPPLY_TO_B:
-                            dp = p_s - inputs.pressure_b_pa
+                            dp = p_s - p_b
                             supply_side = True
                         else:
-                            dp = inputs.pressure_b_pa - p_t
+                            dp = p_b - p_t
                         area = self._a_p if spec.piston_side else self._a_r
                         m = self._meter.meter(abs(v_d) * area, dp, supply_side)
                         saturated = m.saturated
@@ -334,7 +460,6 @@ class Controller:
 
         # Cross-over windows, per chamber. A window can only start where a chamber's open
         # valve closes while its partner opens; elsewhere the call is skipped (same result).
-        events: list[Event] | None = None
         prev_ma = state.currents_ma
         xo_a_valve, xo_a_left = state.crossover_valve_a, state.crossover_left_a
         xo_b_valve, xo_b_left = state.crossover_valve_b, state.crossover_left_b
@@ -363,12 +488,14 @@ class Controller:
         if xo_a_valve >= 0 or xo_b_valve >= 0:
             flags |= CROSSOVER
         if ev_a is not None or ev_b is not None:
-            events = [e for e in (ev_a, ev_b) if e is not None]
+            if events is None:
+                events = []
+            events.extend(e for e in (ev_a, ev_b) if e is not None)
 
         # Dither only acts strictly inside (0, I_max); most currents are 0 or I_max.
         dither = self._dither
         i_max = self._i_max
-        outputs = Outputs(
+        outputs: Outputs = _new_tuple(Outputs, (
             dither.apply(c_pa, cycle) if 0.0 < c_pa < i_max else c_pa,
             dither.apply(c_at, cycle) if 0.0 < c_at < i_max else c_at,
             dither.apply(c_pb, cycle) if 0.0 < c_pb < i_max else c_pb,
@@ -378,7 +505,7 @@ class Controller:
             force,
             metering,
             v_d,
-        )
+        ))
 
         if new is not previous:
             if events is None:
@@ -408,7 +535,9 @@ class Controller:
 
         dwell = state.dwell_cycles + 1 if new is previous else 0
         ramp = state.ramp_cycles + 1 if meter_valve == state.meter_valve else 0
-        next_state = CoreState(
+        # Positional, through tuple.__new__ (field order of CoreState): the NamedTuple's own
+        # __new__ is a Python function whose call costs about as much as the fields it copies.
+        next_state: CoreState = _new_tuple(CoreState, (
             new,
             dwell if dwell < _SATURATING_MAX else _SATURATING_MAX,
             meter_valve,
@@ -428,15 +557,33 @@ class Controller:
             e2e_run,
             restart_lock,
             direction,
-        )
-        return StepResult(next_state, outputs, _NO_EVENTS if events is None else tuple(events))
+            h_a1,
+            h_a2,
+            h_b1,
+            h_b2,
+            fz_a_vd,
+            fz_a_state,
+            fz_a_run,
+            fz_b_vd,
+            fz_b_state,
+            fz_b_run,
+            valve_run,
+            against_m,
+            error_m,
+            v_ref + plaus.lag_gain * (v_d - v_ref),
+            latched,
+        ))
+        result: StepResult = _new_tuple(
+            StepResult, (next_state, outputs, _NO_EVENTS if events is None else tuple(events)))
+        return result
 
     # --- helpers (real-time safe) ----------------------------------------------------------
 
     def _fallback_currents(
         self,
         state: CoreState,
-        inputs: Inputs,
+        p_a: float,
+        p_b: float,
         cflags: int,
         v_d: float,
         p_s: float,
@@ -454,11 +601,11 @@ class Controller:
             meter_valve = BT
             m = meter.meter(self._a_r * v_d, dp_ref, False)
             # The inlet PA would feed a chamber its own (trusted) sensor reads at or above p_S.
-            inlet_blocked = not cflags & _UNTRUSTED_A and not inputs.pressure_a_pa < p_s
+            inlet_blocked = not cflags & _UNTRUSTED_A and not p_a < p_s
         else:
             meter_valve = AT
             m = meter.meter(-self._a_p * v_d, dp_ref, False)
-            inlet_blocked = not cflags & _UNTRUSTED_B and not inputs.pressure_b_pa < p_s
+            inlet_blocked = not cflags & _UNTRUSTED_B and not p_b < p_s
         xi = self._ramp(state, meter_valve, m.opening)
         ref_ma = meter.current_ma(xi)
         follower_ma = 0.0
@@ -467,6 +614,39 @@ class Controller:
         if extend:
             return follower_ma, 0.0, 0.0, ref_ma, xi, meter_valve, m.saturated, inlet_blocked
         return 0.0, ref_ma, follower_ma, 0.0, xi, meter_valve, m.saturated, inlet_blocked
+
+    def _plausibility_event(
+        self,
+        cycle: int,
+        check: str,
+        previous: ControlState,
+        line: LineSpec | None,
+        deviation_pa: float,
+        inputs: Inputs,
+        v_ref: float,
+    ) -> Event:
+        """The ``plausibility_fault`` event: which check, in which state, what is suspect."""
+        fields: dict[str, object] = {"check": check, "state": previous.name,
+                                     "velocity_ref_m_s": v_ref}
+        if check == "valve_line" and line is not None:
+            fields["chamber"] = "A" if line.chamber_a else "B"
+            fields["open_valve"] = VALVE_NAMES[line.open_valve]
+            fields["deviation_pa"] = deviation_pa
+            fields["suspects"] = valve_suspects(line, deviation_pa)
+        else:
+            fields["velocity_m_s"] = inputs.velocity_m_s
+            spec = self._specs.get(previous)
+            meter = VALVE_NAMES[spec.metering_valve] if spec and spec.metering_valve >= 0 else ""
+            if check == "motion_against":
+                fields["suspects"] = [f"a closed valve stuck open or leaking ({meter} metering)",
+                                      "a chamber sensor misleading the choice of state"]
+            elif check == "motion_overspeed":
+                fields["suspects"] = [f"metering valve {meter} stuck open",
+                                      "a leak into the metering chamber"]
+            else:
+                fields["suspects"] = [f"metering valve {meter} stuck closed",
+                                      "a load the core does not see"]
+        return Event(cycle, "plausibility_fault", fields)
 
     def _ramp(self, state: CoreState, valve: int, target: float) -> float:
         """Rate-limit a valve that has just taken the metering role (ramp-in)."""

@@ -22,7 +22,7 @@ p_S: oil would flow back into the supply; the closed seat holds the load instead
 Fault modes and exit. A chamber fault enters the policy's mode (FALLBACK or SAFE): a sensor
 status, range or staleness fault at once, E2E rejections after ``chamber_e2e_fault_frames``
 consecutive cycles (supervision.py). An external fault (``Inputs.external_faults`` != 0, e.g.
-OVERRUN, BUS_ERROR from the runtime) forces SAFE for as long as it is set. With
+RUNTIME_FAULT from the runtime: overruns, a bus error) forces SAFE for as long as it is set. With
 ``faults.exit = "auto"`` a chamber fault clears after ``recovery_cycles`` consecutive clean
 readings (a cycle with a rejected frame is not one) and an external fault as soon as the runtime
 clears it. With ``"latched"`` both stay (flag LATCHED) until the cause is gone (for a chamber

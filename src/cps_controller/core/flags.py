@@ -24,8 +24,8 @@ FORCE_OUT_OF_BAND: Final = int(FaultFlag.FORCE_OUT_OF_BAND)
 METERING_SATURATED: Final = int(FaultFlag.METERING_SATURATED)
 NO_PRESSURE_DROP: Final = int(FaultFlag.NO_PRESSURE_DROP)
 LATCHED: Final = int(FaultFlag.LATCHED)
-OVERRUN: Final = int(FaultFlag.OVERRUN)
-BUS_ERROR: Final = int(FaultFlag.BUS_ERROR)
+RUNTIME_FAULT: Final = int(FaultFlag.RUNTIME_FAULT)
+HYDRAULIC_PLAUSIBILITY: Final = int(FaultFlag.HYDRAULIC_PLAUSIBILITY)
 CROSSOVER: Final = int(FaultFlag.CROSSOVER)
 
 ALL: Final = sum(int(f) for f in FaultFlag)  # every defined bit

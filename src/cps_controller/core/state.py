@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from cps_controller.core.types import ControlState, Event, Outputs
@@ -35,6 +36,25 @@ class CoreState(NamedTuple):
     chamber_e2e_run: int = 0  # consecutive cycles with a rejected chamber frame (saturating)
     restart_lock: bool = False  # after SAFE: held in O until the joystick is seen neutral
     direction: int = 0  # valve pattern of the last cycle: +1 extending, -1 retracting, 0 none
+    # spike filter: the two previous in-range chamber readings (Pa, NaN: none yet)
+    hist_a1_pa: float = math.nan
+    hist_a2_pa: float = math.nan
+    hist_b1_pa: float = math.nan
+    hist_b2_pa: float = math.nan
+    # frozen-reading detector, per chamber: v_d (m/s) and state when the reading last changed,
+    # and the cycles it has since stayed bit-identical under excitation (saturating)
+    frozen_a_vd: float = 0.0
+    frozen_a_state: int = 0
+    frozen_a_run: int = 0
+    frozen_b_vd: float = 0.0
+    frozen_b_state: int = 0
+    frozen_b_run: int = 0
+    # hydraulic plausibility (core/plausibility.py)
+    valve_run: int = 0  # consecutive cycles of a fully open valve's chamber off its line
+    against_m: float = 0.0  # travel against the commanded direction beyond the allowance, m
+    error_m: float = 0.0  # travel beyond the tolerated speed error, m
+    velocity_ref_m_s: float = 0.0  # v_d through the valves' first-order lag t_V
+    plausibility_latched: bool = False  # HYDRAULIC_PLAUSIBILITY: SAFE until joystick neutral
 
 
 class StepResult(NamedTuple):

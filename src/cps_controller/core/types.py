@@ -40,8 +40,9 @@ class FaultFlag(IntFlag):
     JOYSTICK_STALE = 1 << 0
     JOYSTICK_E2E = 1 << 1
     JOYSTICK_INVALID = 1 << 2  # deflection NaN / out of range
-    # chamber A unusable: status not OK, not finite or outside the sensor range; A and B both
-    # after chamber_e2e_fault_frames consecutive rejected frames
+    # chamber A unusable: status not OK, not finite, outside the sensor range or frozen
+    # (bit-identical while the command changed); A and B both after chamber_e2e_fault_frames
+    # consecutive rejected frames
     SENSOR_A = 1 << 3
     SENSOR_B = 1 << 4
     CHAMBER_STALE = 1 << 5
@@ -54,8 +55,14 @@ class FaultFlag(IntFlag):
     # open (I_max); never divided
     NO_PRESSURE_DROP = 1 << 11
     LATCHED = 1 << 12  # waiting for joystick neutral (and enable re-press when latched)
-    OVERRUN = 1 << 13  # set by the runtime: consecutive overruns forced SAFE
-    BUS_ERROR = 1 << 14  # set by the runtime
+    # set by the runtime: consecutive overruns or a bus error forced SAFE (the Overruns counter
+    # of the same CPS_Status frame tells them apart)
+    RUNTIME_FAULT = 1 << 13
+    # the hydraulics do not do what the valves were commanded to: a fully open valve's chamber
+    # far from its line (a poppet stuck or leaking, or that chamber's sensor wrong), or the rod
+    # moving against / far off the command (measured velocity); SAFE until joystick neutral.
+    # The ``plausibility_fault`` event names the check and the suspect valves
+    HYDRAULIC_PLAUSIBILITY = 1 << 14
     CROSSOVER = 1 << 15  # both valves of one chamber open (bounded window)
 
 
@@ -71,7 +78,9 @@ class Inputs(NamedTuple):
     Ages are seconds since the last frame of that message that passed decoding and the E2E check
     (``inf`` if none ever arrived). ``*_e2e_error`` is true when a frame of that message was
     rejected since the previous cycle. Values are those of the latest accepted frame.
-    Pressures are absolute, Pa. Deflection is percent, nominally -100..100 (positive extends);
+    Pressures are absolute, Pa. Position and velocity come from ``CPS_Position`` (optional
+    on a machine: the checks that use them run only while its frames are fresh).
+    Deflection is percent, nominally -100..100 (positive extends);
     the bus carries the signal's raw range, the core clamps to +-100 and flags beyond +-100.5.
     """
 
@@ -93,7 +102,12 @@ class Inputs(NamedTuple):
     status_t: int = SensorStatus.NOT_AVAILABLE
     supply_age_s: float = INF
     supply_e2e_error: bool = False
-    external_faults: int = 0  # FaultFlag bits raised by the shell (OVERRUN, BUS_ERROR): -> SAFE
+    external_faults: int = 0  # FaultFlag bits raised by the shell (RUNTIME_FAULT): -> SAFE
+    # CPS_Position (test-rig cord sensor; a machine may have none): m, m/s (positive extends)
+    # and the age of the latest accepted frame (inf: never). Used only while fresh.
+    position_m: float = NAN
+    velocity_m_s: float = NAN
+    position_age_s: float = INF
 
 
 class Outputs(NamedTuple):

@@ -3,7 +3,7 @@
 - :mod:`.clock`: ``MonotonicClock`` (sleep then spin to integer-ns deadlines) and
   ``SimulatedClock`` (tests: never sleeps, stalls injectable).
 - :mod:`.executor`: ``CyclicExecutor``: absolute deadlines, overruns counted and re-aligned,
-  consecutive overruns -> ``FaultFlag.OVERRUN``.
+  consecutive overruns -> ``FaultFlag.RUNTIME_FAULT``.
 - :mod:`.stats`: ``CycleStats``, a fixed-size ring of per-cycle timings, and summaries.
 - :mod:`.rtsetup`: SCHED_FIFO, affinity, mlockall, timer slack, cpu_dma_latency, gc pause.
 - :mod:`.service`: ``ControllerService``: drain, decode, step, encode, send; bus recovery;

@@ -6,7 +6,7 @@ and the body runs once. A cycle is an *overrun* when it starts later than ``late
 after its deadline, or when its body takes longer than one period. Overruns are counted, and
 the loop re-aligns to the grid: slots whose deadline already lies more than the tolerance in
 the past are skipped (counted as missed), never caught up in a burst and never accumulated as
-drift. ``safe_after_overruns`` consecutive overruns raise :attr:`FaultFlag.OVERRUN` in the
+drift. ``safe_after_overruns`` consecutive overruns raise :attr:`FaultFlag.RUNTIME_FAULT` in the
 tick's ``external_faults`` (the core goes SAFE); as many consecutive on-time cycles clear it.
 
 The executor raises nothing once :meth:`CyclicExecutor.run` is running, except what the body
@@ -34,7 +34,7 @@ class Tick:
         start_ns: when the body was entered, ns.
         lateness_ns: start minus deadline, ns (>= 0 on a real clock).
         time_s: deadline relative to the loop's origin, s (the grid time of this cycle).
-        external_faults: FaultFlag bits the runtime asserts this cycle (OVERRUN).
+        external_faults: FaultFlag bits the runtime asserts this cycle (RUNTIME_FAULT).
     """
 
     slot: int = 0
@@ -57,7 +57,7 @@ class ExecutorCounters:
     missed_slots: int = 0  # grid slots skipped while re-aligning
     consecutive_overruns: int = 0
     consecutive_on_time: int = 0
-    overrun_fault_raised: int = 0  # times FaultFlag.OVERRUN was raised
+    overrun_fault_raised: int = 0  # times FaultFlag.RUNTIME_FAULT was raised
 
 
 CycleBody = Callable[[Tick], None]
@@ -74,7 +74,7 @@ class CyclicExecutor:
         clock: where time comes from and how to wait (:mod:`cps_controller.runtime.clock`).
         period_ns: cycle period, ns, > 0 (1.5 ms = 1_500_000).
         late_tolerance_ns: a start later than this after the deadline is an overrun, ns, >= 0.
-        safe_after_overruns: consecutive overruns that raise FaultFlag.OVERRUN, >= 1.
+        safe_after_overruns: consecutive overruns that raise FaultFlag.RUNTIME_FAULT, >= 1.
         stats: ring of per-cycle timings; sized to one stats interval.
         stats_interval_ns: how often ``on_interval`` is called, ns of grid time, > 0.
         on_interval: the once-per-interval hook (the structlog line), or None.
@@ -112,7 +112,7 @@ class CyclicExecutor:
 
     @property
     def overrun_fault(self) -> bool:
-        """True while FaultFlag.OVERRUN is asserted."""
+        """True while FaultFlag.RUNTIME_FAULT is asserted."""
         return self._overrun_fault
 
     def run(self, body: CycleBody, should_stop: Callable[[], bool],
@@ -148,7 +148,7 @@ class CyclicExecutor:
             tick.start_ns = start_ns
             tick.lateness_ns = lateness_ns
             tick.time_s = (deadline_ns - origin_ns) * 1e-9
-            tick.external_faults = FaultFlag.OVERRUN if self._overrun_fault else 0
+            tick.external_faults = FaultFlag.RUNTIME_FAULT if self._overrun_fault else 0
             body(tick)
             end_ns = clock.now_ns()
             compute_ns = end_ns - start_ns

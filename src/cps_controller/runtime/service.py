@@ -11,7 +11,7 @@ One cycle (the executor's body)::
 Faults inside the cycle never raise (STYLE.md habit 6):
 
 - a bus error (any exception from recv/send: python-can's ``CanError``, but also the remote
-  backend's own errors and plain ``OSError``) is counted, raises FaultFlag.BUS_ERROR (the core
+  backend's own errors and plain ``OSError``) is counted, raises FaultFlag.RUNTIME_FAULT (the core
   goes SAFE), the bus is shut down and re-opened after ``bus.reopen_delay_ms``, and retried at
   that delay for as long as it fails; the core keeps stepping meanwhile.
 - an exception from the port or the core (a bug) is counted and logged, and the cycle sends
@@ -317,7 +317,7 @@ class ControllerService(Generic[StateT]):
             inputs = port.snapshot(tick.slot, time_s)
             faults = tick.external_faults
             if self.bus is None:
-                faults |= FaultFlag.BUS_ERROR
+                faults |= FaultFlag.RUNTIME_FAULT
             if faults:
                 inputs = inputs._replace(external_faults=inputs.external_faults | faults)
             t2 = clock.now_ns()
