@@ -171,9 +171,13 @@ class _Run:
         self.modes = engine._modes
         # Frame IDs -> what the reference loop does with them.
         self.names = {frame_id: name for frame_id, (_group, name) in parts.ids.items()}
-        self.inputs: dict[int, tuple[int, str, BatchReceiver]] = {}
+        # Per port slot: (frame ID, group, batch receiver); what the port held so far.
+        self.slots = len(port._latest)
+        self.slot_inputs: dict[int, tuple[int, str, BatchReceiver]] = {}
         for frame_id, (_receiver, slot, group) in port._dispatch.items():
-            self.inputs[frame_id] = (slot, group, BatchReceiver(contract, group))
+            self.slot_inputs[slot] = (frame_id, group, BatchReceiver(contract, group))
+        self.carried: list[tuple[Any, Any]] = list(zip(port._latest, port._time_s, strict=True))
+        self.pending_rejected: list[bool] = list(port._rejected_since)
         by_group = {group: frame_id for frame_id, (group, _name) in parts.ids.items()}
         self.currents_id = by_group.get("currents")
         self.status_id = by_group.get("status")
@@ -298,7 +302,7 @@ class _Run:
             if k_end > self.k:
                 ks = np.arange(self.k, k_end, dtype=np.int64)
                 self.k = k_end
-                self._cycles(ks, _Events.none(), [], [])
+                self._cycles(ks, self._input_rows(None, None, None, ks.shape[0]), [], [])
         finally:
             result.frames_read = self.n_read
             result.cycles = self.cycles_run
@@ -353,55 +357,72 @@ class _Run:
             else:
                 result.contract_frames[name] += count
         ks, fed, k_next, resyncs = self.assign(t, first_index)
-        events = self._input_events(batch, standard, fed)
+        rows = self._input_rows(batch, standard, fed, ks.shape[0])
         compare_events = self._recorded(batch, standard, fed, k_next, ks.shape[0])
         self.n_read += n
-        self._cycles(ks, events, resyncs, compare_events)
+        self._cycles(ks, rows, resyncs, compare_events)
         if self.engine._progress is not None and ks.shape[0]:
             self.engine._progress(float(self.t_of(ks[-1])) - self.origin)
 
-    def _input_events(self, batch: FrameBatch, standard: B, fed: I64) -> _Events:
-        counters = self.port.counters
-        pos_parts: list[I64] = []
-        order_parts: list[I64] = []
-        slot_parts: list[I64] = []
-        values: list[Any] = []
-        times: list[Any] = []
-        for frame_id, (slot, group, receiver) in self.inputs.items():
-            index = np.flatnonzero(standard & (batch.arbitration_id == frame_id))
-            if not index.size:
+    def _input_rows(self, batch: FrameBatch | None, standard: B | None, fed: I64 | None,
+                    n_cycles: int) -> _Rows:
+        """The port's per-slot state before each of the batch's cycles: the latest accepted
+        values and their times, and which slots had a rejection since the previous cycle."""
+        slots = self.slots
+        values_of: list[list[Any]] = []
+        times_of: list[list[Any]] = []
+        rejected_of: list[list[bool]] = []
+        for slot in range(slots):
+            carried_value, carried_time = self.carried[slot]
+            pending = self.pending_rejected[slot]
+            entry = self.slot_inputs.get(slot)
+            index = (np.flatnonzero(standard & (batch.arbitration_id == entry[0]))
+                     if entry is not None and batch is not None and standard is not None
+                     else None)
+            if index is None or not index.size or fed is None or batch is None:
+                values_of.append([carried_value] * n_cycles)
+                times_of.append([carried_time] * n_cycles)
+                flags = [False] * n_cycles
+                if pending and n_cycles:
+                    flags[0] = True
+                    pending = False
+                rejected_of.append(flags)
+                self.pending_rejected[slot] = pending
                 continue
+            assert entry is not None
+            _frame_id, group, receiver = entry
             t = batch.timestamp[index]
             verdicts = receiver.check(t, batch.dlc[index], batch.length[index],
                                       batch.word[index])
             codes = verdicts.codes
             accepted = codes == 0
             n_accepted = int(accepted.sum())
+            counters = self.port.counters
             counters.accepted[group] += n_accepted
             if n_accepted < index.size:
                 for code, count in enumerate(np.bincount(codes, minlength=7).tolist()):
                     if code and count:
                         reason = REASONS[code - 1].value
                         setattr(counters, reason, getattr(counters, reason) + count)
-            pos_parts.append(fed[index])
-            order_parts.append(index)
-            slot_parts.append(np.full(index.size, slot, np.int64))
+            # Values: index 0 is what the port held before this batch.
             if self.modes[group] == _TUPLE:
-                rows: list[Any] = list(map(tuple, verdicts.values.tolist()))
+                rows: list[Any] = list(map(tuple, verdicts.values[accepted].tolist()))
             else:
-                rows = verdicts.words.tolist()
-            if n_accepted < index.size:
-                for i in np.flatnonzero(~accepted).tolist():
-                    rows[i] = None
-            values.extend(rows)
-            times.extend(t.tolist())
-        if not pos_parts:
-            return _Events.none()
-        pos = np.concatenate(pos_parts)
-        order = np.lexsort((np.concatenate(order_parts), pos))
-        sorted_pos = pos[order]
-        return _Events(sorted_pos, np.concatenate(slot_parts)[order].tolist(),
-                       [values[i] for i in order.tolist()], [times[i] for i in order.tolist()])
+                rows = verdicts.words[accepted].tolist()
+            values = [carried_value, *rows]
+            times = [carried_time, *t[accepted].tolist()]
+            latest = np.searchsorted(fed[index[accepted]], np.arange(n_cycles), "right")
+            picks = latest.tolist()
+            values_of.append([values[i] for i in picks])
+            times_of.append([times[i] for i in picks])
+            self.carried[slot] = (values[-1], times[-1])
+            flags_array = np.zeros(n_cycles + 1, np.bool_)
+            flags_array[fed[index[~accepted]]] = True
+            flags_array[0] |= pending
+            self.pending_rejected[slot] = bool(flags_array[n_cycles])
+            rejected_of.append(flags_array[:n_cycles].tolist())
+        return _Rows(list(zip(*values_of, strict=True)), list(zip(*times_of, strict=True)),
+                     list(zip(*rejected_of, strict=True)))
 
     def _recorded(self, batch: FrameBatch, standard: B, fed: I64, k_next: I64,
                   n_cycles: int) -> list[tuple[int, tuple[Any, ...]]]:
@@ -459,13 +480,11 @@ class _Run:
 
     # --- cycles ------------------------------------------------------------------------------
 
-    def _cycles(self, ks: I64, events: _Events, resyncs: list[int],
+    def _cycles(self, ks: I64, rows: _Rows, resyncs: list[int],
                 compare_events: list[tuple[int, tuple[Any, ...]]]) -> None:
         n = ks.shape[0]
         port = self.port
         latest, times, rejected = port._latest, port._time_s, port._rejected_since
-        ev_slot, ev_value, ev_time = events.slots, events.values, events.times
-        ev_end = np.searchsorted(events.positions, np.arange(n), "right").tolist()
         t_ks_array = self.t_of(ks)
         t_ks = t_ks_array.tolist()
         k_list = ks.tolist()
@@ -477,41 +496,32 @@ class _Run:
         origin = self.origin
         inputs_list: list[Any] = []
         outputs_list: list[Any] = []
-        e = 0
-        for j in range(n):
-            end = ev_end[j]
-            while e < end:
-                slot = ev_slot[e]
-                value = ev_value[e]
-                if value is None:
-                    rejected[slot] = True
-                else:
-                    latest[slot] = value
-                    times[slot] = ev_time[e]
-                e += 1
-            t_k = t_ks[j]
-            inputs = snapshot(k_list[j], t_k)
+        add_inputs = inputs_list.append
+        add_outputs = outputs_list.append
+        for k, t_k, values, stamps, flags in zip(k_list, t_ks, rows.values, rows.times,
+                                                 rows.rejected, strict=True):
+            # The port's state as feeding the frames up to this cycle would have left it.
+            latest[:] = values
+            times[:] = stamps
+            rejected[:] = flags
+            inputs = snapshot(k, t_k)
             stepped = step(state, inputs)
             state = stepped.state
             outputs = stepped.outputs
-            inputs_list.append(inputs)
-            outputs_list.append(outputs)
+            add_inputs(inputs)
+            add_outputs(outputs)
             if outputs.state != last_state:
                 last_state = outputs.state
                 if len(states) < MAX_STATE_CHANGES:
                     states.append((round(t_k - origin, 9), _state_label(outputs.state)))
                 else:
                     self.result.states_changes_dropped += 1
-        # Frames fed after this batch's last cycle: visible from the next cycle on.
-        while e < len(ev_slot):
-            slot = ev_slot[e]
-            value = ev_value[e]
-            if value is None:
+        # Frames fed after this batch's last cycle: in the port now, as in the reference.
+        for slot, (value, stamp) in enumerate(self.carried):
+            latest[slot] = value
+            times[slot] = stamp
+            if self.pending_rejected[slot]:
                 rejected[slot] = True
-            else:
-                latest[slot] = value
-                times[slot] = ev_time[e]
-            e += 1
         self.state = state
         self.last_state = last_state
         position0 = self.cycles_run
@@ -661,19 +671,15 @@ class _Run:
         self.pending_compare = [(0, call) for _pos, call in events[e:]]
 
 
-class _Events:
-    """Input frames to put into the port, sorted by the cycle position they are fed before."""
+class _Rows:
+    """Per cycle of a batch: the port's latest values, their times and rejection flags, one
+    tuple per cycle in slot order."""
 
-    def __init__(self, positions: I64, slots: list[int], values: list[Any],
-                 times: list[Any]) -> None:
-        self.positions = positions
-        self.slots = slots
+    def __init__(self, values: list[tuple[Any, ...]], times: list[tuple[Any, ...]],
+                 rejected: list[tuple[bool, ...]]) -> None:
         self.values = values
         self.times = times
-
-    @classmethod
-    def none(cls) -> _Events:
-        return cls(np.empty(0, np.int64), [], [], [])
+        self.rejected = rejected
 
 
 def _apply(comparator: Comparator, call: tuple[Any, ...]) -> None:
