@@ -15,6 +15,13 @@ from cps_controller.canio.contract import Contract
 from cps_controller.config import CpsConfig, config_from_dict
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def is_compiled(module: str) -> bool:
+    """True when ``module`` is imported from a compiled extension (``CPS_COMPILE=1`` build)."""
+    import importlib
+
+    return not str(importlib.import_module(module).__file__).endswith(".py")
 _channel_ids = itertools.count()
 
 

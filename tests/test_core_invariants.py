@@ -104,9 +104,11 @@ def test_same_inputs_give_the_same_outputs(seq: list[Inputs], which: int) -> Non
     cfg = CONFIGS[which]
     first = run(make_controller(cfg), seq)
     second = run(CONTROLLERS[which], seq)
-    assert [r.outputs for r in first] == [r.outputs for r in second]
-    assert [r.events for r in first] == [r.events for r in second]
-    assert [r.state for r in first] == [r.state for r in second]
+    # repr: exact for floats and NaN-equal (== on tuples only equates a NaN with itself, which
+    # compiled code, boxing a new float each time, does not keep)
+    assert [repr(r.outputs) for r in first] == [repr(r.outputs) for r in second]
+    assert [repr(r.events) for r in first] == [repr(r.events) for r in second]
+    assert [repr(r.state) for r in first] == [repr(r.state) for r in second]
 
 
 @settings(max_examples=60, deadline=None)

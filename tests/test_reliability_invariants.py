@@ -10,6 +10,7 @@ from typing import Any
 import can
 import pytest
 
+from conftest import is_compiled
 from cps_controller.canio.contract import Contract
 from cps_controller.canio.port import OutputPort
 from cps_controller.cli import main
@@ -191,11 +192,24 @@ def test_examples_and_events_stay_bounded_on_many_violations(cfg: CpsConfig) -> 
     assert len(checker.examples) == len(checker.events) <= 20
 
 
-class EnergisesClosedValve(Controller):
-    """A broken controller (test double): AT energised in every moving cycle after cycle 100."""
+class EnergisesClosedValve:
+    """A broken controller (test double): AT energised in every moving cycle after cycle 100.
+
+    Wraps the real controller instead of subclassing it: the compiled build (``CPS_COMPILE=1``)
+    makes Controller a native class, which an interpreted class cannot inherit from.
+    """
+
+    def __init__(self, cfg: CpsConfig, characteristic: Any) -> None:
+        self._inner = Controller(cfg, characteristic)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    def initial_state(self) -> CoreState:
+        return self._inner.initial_state()
 
     def step(self, state: CoreState, inputs: Inputs) -> StepResult:
-        result = super().step(state, inputs)
+        result = self._inner.step(state, inputs)
         out = result.outputs
         if inputs.cycle > 100 and out.state in (S.I_R, S.I_F):
             out = Outputs(out.current_pa_ma, 700.0, out.current_pb_ma, out.current_bt_ma,
@@ -204,6 +218,8 @@ class EnergisesClosedValve(Controller):
         return StepResult(result.state, out, result.events)
 
 
+@pytest.mark.skipif(is_compiled("cps_controller.sim"),
+                    reason="replaces Controller inside sim, which the compiled build compiles")
 def test_simulate_exits_1_and_flags_the_summary_on_a_violation(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """simulate with a controller that breaks Table 1 exits 1; the summary lists the

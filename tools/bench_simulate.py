@@ -11,6 +11,11 @@ machine noise hits them alike:
   cycle between two endpoints (the floor any lockstep run over that bus pays).
 
     .venv/bin/python tools/bench_simulate.py [--scenario compressive] [--repeats 5]
+
+``build`` says whether the installed package is the compiled one (``CPS_COMPILE=1``, see
+setup.py) or pure Python; run it under both to compare (README, "Pure Python and the compiled
+build"). ``load_average`` is the 1-minute load before and after: other work on the machine shows
+there.
 """
 
 from __future__ import annotations
@@ -90,11 +95,21 @@ def record_inputs(scenario: Any, cfg: Any) -> list[Inputs]:
     return inputs
 
 
+def build_kind() -> str:
+    """``compiled`` when the lockstep loop and the core run from compiled modules, else ``pure``."""
+    import cps_controller.core.controller as controller_module
+    import cps_controller.sim as sim_module
+
+    files = (str(sim_module.__file__), str(controller_module.__file__))
+    return "pure" if any(name.endswith(".py") for name in files) else "compiled"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="compressive")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
+    load_before = os.getloadavg()[0]
     scenario, cfg = load_run(args.scenario)
     first = run_lockstep(scenario, cfg)  # warm-up, and the data the part benchmarks replay
     series = first.series
@@ -120,6 +135,8 @@ def main() -> None:
         "scenario": args.scenario,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform()},
+        "build": build_kind(),
+        "load_average": [load_before, os.getloadavg()[0]],
         "repeats": args.repeats,
         "cycles": cycles,
         "simulated_time_s": first.summary["simulated_time_s"],

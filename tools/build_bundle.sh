@@ -5,6 +5,7 @@
 # industrial PC, since numpy etc. ship binary wheels):
 #   tools/build_bundle.sh [OUT_DIR]            -> OUT_DIR/cps-controller-VERSION.tar.gz
 # Set PYTHON to choose the interpreter (default python3). EXTRAS=bench adds python-can-remote.
+# CPS_COMPILE=1 builds the project's wheel compiled (setup.py; needs gcc and the Python headers).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 out="${1:-$root/dist}"

@@ -46,6 +46,7 @@ from cps_controller.faults import FaultSpec, build_plan, parse_fault, parse_faul
 from cps_controller.invariants import InvariantChecker
 from cps_controller.plant.build import build_machine
 from cps_controller.plant.scenario import Scenario, load_scenario
+from cps_controller.resources import data_root
 from cps_controller.schedule import status_due
 from cps_controller.valvemap_io import characteristic_from_config
 
@@ -78,9 +79,8 @@ class SimulationResult:
 
 
 def scenario_search_dirs() -> list[Path]:
-    """Where a scenario given by name is looked up: ./config/scenarios, then the source tree's."""
-    here = Path(__file__).resolve()
-    return [Path.cwd() / "config" / "scenarios", here.parents[2] / "config" / "scenarios"]
+    """Where a scenario given by name is looked up: ./config/scenarios, then the shipped ones."""
+    return [Path.cwd() / "config" / "scenarios", data_root() / "config" / "scenarios"]
 
 
 def find_scenario(name_or_path: str) -> Path:
@@ -204,17 +204,20 @@ class Lockstep:
         self.bus_down_cycles = 0
         self._bus_down_until_s: float | None = None
         self._last_state = ControlState.O
+        self._to_machine = 0  # frames the controller put on the wire this cycle
         self._closed = False
 
     # -- the cycle ---------------------------------------------------------------------------
 
-    def _wire(self, msg: can.Message, time_s: float, bus: can.BusABC) -> None:
+    def _wire(self, msg: can.Message, time_s: float, bus: can.BusABC) -> bool:
+        """Put ``msg`` on the wire (through the bus faults); False if a fault dropped it."""
         on_wire = self.bus_faults.on_wire(msg, time_s) if self.bus_faults.enabled else msg
         if on_wire is None:
-            return
+            return False
         bus.send(on_wire)
         if self.frames is not None:
             self.frames.append(on_wire)
+        return True
 
     def _send(self, group: str, msg: can.Message, time_s: float) -> bool:
         """The controller's send; a failing send closes the bus like the runtime's does."""
@@ -224,7 +227,8 @@ class Lockstep:
             self.bus_errors += 1
             self._bus_down_until_s = time_s + self._reopen_s
             return False
-        self._wire(msg, time_s, self._ctrl_bus)
+        if self._wire(msg, time_s, self._ctrl_bus):
+            self._to_machine += 1
         return True
 
     def step(self) -> Outputs:
@@ -236,14 +240,27 @@ class Lockstep:
         node = machine.node
         if self.bus_faults.enabled:
             self.bus_faults.advance(t)
-        for sent in node.sense(t) + machine.operator.frames(t, plant.position_m):
-            self._wire(sent, t, self._machine_bus)
+        wire = self._wire
+        machine_bus = self._machine_bus
+        to_ctrl = 0
+        for sent in node.sense(t):
+            to_ctrl += wire(sent, t, machine_bus)
+        for sent in machine.operator.frames(t, plant.position_m):
+            to_ctrl += wire(sent, t, machine_bus)
         down_until = self._bus_down_until_s
         if down_until is not None and t + 1e-9 >= down_until:
             self._bus_down_until_s = down_until = None  # re-opened: a fresh, empty bus
         bus_down = down_until is not None
         in_port = self.in_port
-        while (received := self._ctrl_bus.recv(0)) is not None:
+        # Lockstep in one thread: the virtual bus delivers synchronously, so the other endpoint
+        # holds exactly the frames put on the wire this cycle. Receiving that many saves the
+        # empty recv(0) that would prove the queue drained (it costs as much as a frame);
+        # tests/test_sim_lockstep.py checks that nothing is ever left behind.
+        ctrl_bus = self._ctrl_bus
+        for _ in range(to_ctrl):
+            received = ctrl_bus.recv(0)
+            if received is None:
+                break
             if not bus_down:
                 in_port.feed(received, t)
         inputs = in_port.snapshot(k, t)
@@ -261,8 +278,12 @@ class Lockstep:
             if sent_currents:
                 self._send("status", status, t)
         checker.end_cycle(k)
-        while (received := self._machine_bus.recv(0)) is not None:
+        for _ in range(self._to_machine):
+            received = machine_bus.recv(0)
+            if received is None:
+                break
             node.on_frame(received, t)
+        self._to_machine = 0
         node.advance(t)
         checker.check(k, inputs, outputs)
         if not k % COUNTER_CHECK_CYCLES:

@@ -42,6 +42,7 @@ from cps_controller.canio.compiled import (
 from cps_controller.canio.frame import Frame
 from cps_controller.config import DEFAULT_ROLES, CpsConfig
 from cps_controller.errors import ContractError
+from cps_controller.resources import data_root
 
 GROUPS: dict[str, tuple[str, ...]] = {
     "joystick": ("deflection", "enable"),
@@ -61,8 +62,8 @@ DEFAULT_MIN_TIMEOUT_S = 0.010
 
 
 def default_dbc_path() -> Path:
-    """The repository's ``dbc/cps.dbc`` (next to ``src/`` in a source or editable install)."""
-    return Path(__file__).resolve().parents[3] / "dbc" / "cps.dbc"
+    """The shipped ``dbc/cps.dbc``: the repository's, or the installed copy (:mod:`.resources`)."""
+    return data_root() / "dbc" / "cps.dbc"
 
 
 # Results are NamedTuples, not frozen dataclasses: they are built for every received frame and

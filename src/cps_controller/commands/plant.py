@@ -33,6 +33,7 @@ from cps_controller.core.types import ControlState
 from cps_controller.errors import ScenarioError
 from cps_controller.plant.build import Machine, build_machine
 from cps_controller.plant.scenario import Scenario, load_scenario
+from cps_controller.resources import data_root
 from cps_controller.runtime.executor import Tick
 from cps_controller.runtime.rtsetup import RealtimeSession
 from cps_controller.runtime.wiring import make_executor
@@ -40,7 +41,7 @@ from cps_controller.valvemap_io import characteristic_from_config
 
 log = structlog.get_logger("cps_controller.plant")
 
-REPO_SCENARIOS = Path(__file__).resolve().parents[3] / "config" / "scenarios"
+REPO_SCENARIOS = data_root() / "config" / "scenarios"
 CLOSED_OPENING = 0.01  # a poppet below 1 % opening counts as closed in the report
 MAX_CATCH_UP_STEPS = 200  # integrate at most 0.3 s of missed slots at once (a long VM stall)
 

@@ -115,12 +115,14 @@ class PlantNode:
                 self.counters.rejected_by_reason.get(reason, 0) + 1
             )
 
+    def driver_timed_out(self, time_s: float) -> bool:
+        """True when no valid command arrived within the driver timeout (or none ever did)."""
+        last = self._last_valid_s
+        return last is None or time_s - last > self.driver_timeout_s + _EPS_S
+
     def currents_at(self, time_s: float) -> Currents:
         """What the drivers apply at ``time_s``: the last valid command, or 0 mA after timeout."""
-        last = self._last_valid_s
-        if last is None or time_s - last > self.driver_timeout_s + _EPS_S:
-            return _OFF
-        return self._commanded
+        return _OFF if self.driver_timed_out(time_s) else self._commanded
 
     # -- outputs -----------------------------------------------------------------------------
 
@@ -187,8 +189,10 @@ class PlantNode:
 
     def advance(self, time_s: float) -> None:
         """Integrate the plant over [time_s, time_s + period] with the drivers' currents."""
-        currents = self.currents_at(time_s)
-        if currents is _OFF and self._last_valid_s is not None:
+        # A flag, not ``currents is _OFF``: identity of tuples is not kept by compiled code.
+        timed_out = self.driver_timed_out(time_s)
+        currents = _OFF if timed_out else self._commanded
+        if timed_out and self._last_valid_s is not None:
             self.counters.driver_timeout_cycles += 1
         self.driver_currents_ma = currents
         if self.faults is not None:

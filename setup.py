@@ -1,0 +1,81 @@
+"""Build hook for the optional compiled build (``CPS_COMPILE=1``).
+
+``pip install .`` builds pure Python, as ``pip install -e .`` always does. With
+``CPS_COMPILE=1`` in the environment, the modules of the per-cycle hot path (listed in
+``COMPILED``) are compiled with mypyc, the compiler of mypy, from the same type-checked source;
+nothing else changes. Each compiled module is an optional extension: where no C compiler or no
+Python headers are found, the build warns and installs that module as plain Python.
+
+Why: in CPython one lockstep cycle (controller, plant, CAN encode/decode/E2E, invariants) costs
+about 110 us pure and about 65 us compiled (BENCHMARKS.md), and the real-time loop's compute
+time shrinks the same way. Never compile an editable install: a stale extension module would
+shadow later edits of its .py file.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+
+ROOT = Path(__file__).resolve().parent
+#: Copied into the wheel as ``cps_controller/resources/`` (see src/cps_controller/resources.py).
+RESOURCES: tuple[tuple[str, str], ...] = (("dbc", "*.dbc"), ("config", "**/*.toml"),
+                                          ("config", "**/*.csv"))
+
+#: Source files compiled by ``CPS_COMPILE=1`` (paths relative to this file). They must stay
+#: mypyc-compatible: no monkeypatching of their classes, no runtime Protocol checks.
+COMPILED: tuple[str, ...] = (
+    "src/cps_controller/canio/contract.py",
+    "src/cps_controller/canio/e2e.py",
+    "src/cps_controller/canio/port.py",
+    "src/cps_controller/core/controller.py",
+    "src/cps_controller/core/dither.py",
+    "src/cps_controller/core/fallback.py",
+    "src/cps_controller/core/force.py",
+    "src/cps_controller/core/joystick.py",
+    "src/cps_controller/core/metering.py",
+    "src/cps_controller/core/quadrant.py",
+    "src/cps_controller/core/supervision.py",
+    "src/cps_controller/core/transitions.py",
+    "src/cps_controller/hydraulics.py",
+    "src/cps_controller/invariants.py",
+    "src/cps_controller/plant/energy.py",
+    "src/cps_controller/plant/loads.py",
+    "src/cps_controller/plant/model.py",
+    "src/cps_controller/plant/node.py",
+    "src/cps_controller/plant/operator.py",
+    "src/cps_controller/plant/valves.py",
+    "src/cps_controller/schedule.py",
+    "src/cps_controller/sim.py",
+)
+
+
+def _ext_modules() -> list[object]:
+    if os.environ.get("CPS_COMPILE", "0") != "1":
+        return []
+    from mypyc.build import mypycify
+
+    modules = mypycify(list(COMPILED), opt_level="3", debug_level="1")
+    for module in modules:
+        module.optional = True  # no compiler: warn and keep the pure module
+    return list(modules)
+
+
+class BuildPyWithResources(build_py):
+    """build_py that also copies the shipped DBC and parameter files into the package."""
+
+    def run(self) -> None:
+        super().run()
+        target = Path(self.build_lib) / "cps_controller" / "resources"
+        for folder, pattern in RESOURCES:
+            for source in sorted((ROOT / folder).glob(pattern)):
+                destination = target / source.relative_to(ROOT)
+                destination.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(source, destination)
+
+
+setup(ext_modules=_ext_modules(), cmdclass={"build_py": BuildPyWithResources})
