@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import is_compiled
 from cps_controller.cli import build_parser
 from cps_controller.commands.doctor import can_interfaces, collect, kernel_facts
 
@@ -62,4 +63,8 @@ def test_doctor_prints_json_and_exits_0(capsys: pytest.CaptureFixture[str]) -> N
     args = build_parser().parse_args(["doctor", "--json", "--config", str(CONFIG)])
     assert args.func(args) == 0
     report = json.loads(capsys.readouterr().out)
-    assert {"kernel", "cpus", "scheduling", "memory", "can", "run_would_use"} <= set(report)
+    sections = {"build", "kernel", "cpus", "scheduling", "memory", "can", "run_would_use"}
+    assert sections <= set(report)
+    # The build this suite runs: pure from the editable install, compiled under check_compiled.sh
+    expected = "compiled" if is_compiled("cps_controller.core.controller") else "pure"
+    assert report["build"]["kind"] == expected

@@ -30,6 +30,7 @@ from typing import Any
 
 import can
 
+from cps_controller.buildinfo import build_kind
 from cps_controller.canio.contract import Contract
 from cps_controller.canio.port import InputPort
 from cps_controller.core.controller import Controller
@@ -93,15 +94,6 @@ def record_inputs(scenario: Any, cfg: Any) -> list[Inputs]:
             pending = next(frames, None)
         inputs.append(port.snapshot(k, t))
     return inputs
-
-
-def build_kind() -> str:
-    """``compiled`` when the lockstep loop and the core run from compiled modules, else ``pure``."""
-    import cps_controller.core.controller as controller_module
-    import cps_controller.sim as sim_module
-
-    files = (str(sim_module.__file__), str(controller_module.__file__))
-    return "pure" if any(name.endswith(".py") for name in files) else "compiled"
 
 
 def main() -> None:

@@ -363,7 +363,12 @@ def main() -> int:
         return run_empty_loop(args.config, args.cycles, args.dump)
     if args.recorded_controller:
         return run_recorded_controller(args.config, args.stream, args.cycles, args.dump)
+    from cps_controller.buildinfo import build_kind
+
+    load_before = os.getloadavg()[0]
     result = benchmark(args)
+    result["build"] = build_kind()  # the controller process runs the same interpreter and build
+    result["load_average"] = [load_before, os.getloadavg()[0]]
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:

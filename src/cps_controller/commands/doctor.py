@@ -19,6 +19,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+from cps_controller.buildinfo import build_kind, compiled_modules
 from cps_controller.config import load_config
 from cps_controller.runtime.rtsetup import CPU_DMA_LATENCY_PATH
 from cps_controller.runtime.wiring import LoopSettings
@@ -181,6 +182,7 @@ def collect(config: Path | None = None, overrides: list[str] | None = None) -> d
         report["run_would_use"] = would_use(config, overrides or [])
         priority = report["run_would_use"]["sched_fifo_priority"]
     supported, detail = socketcan_supported()
+    report["build"] = {"kind": build_kind(), "compiled_modules": compiled_modules()}
     report["kernel"] = kernel_facts()
     report["cpus"] = cpu_facts()
     report["scheduling"] = probe_sched_fifo(priority)
