@@ -111,12 +111,6 @@ def concat_batches(batches: list[FrameBatch]) -> FrameBatch:
     return FrameBatch(columns[0], columns[1], columns[2], columns[3], columns[4], columns[5])
 
 
-def slice_batch(batch: FrameBatch, start: int, stop: int | None = None) -> FrameBatch:
-    return FrameBatch(batch.timestamp[start:stop], batch.arbitration_id[start:stop],
-                      batch.kind[start:stop], batch.dlc[start:stop], batch.length[start:stop],
-                      batch.word[start:stop])
-
-
 class _ParseError(Exception):
     """Unreadable data at ``offset``; ``frames`` are those parsed before it."""
 
