@@ -75,15 +75,26 @@ class _Collect:
             self.run.frames.append((t, i, x, int(w).to_bytes(8, "little")[:n]))
 
 
+class _Recording:
+    """Wraps a controller and keeps every Inputs it is stepped with (the port's output).
+
+    The port itself is not patched: in the compiled build its methods cannot be replaced.
+    """
+
+    def __init__(self, controller: Any, inputs: list[Any]) -> None:
+        self._controller = controller
+        self._inputs = inputs
+
+    def initial_state(self) -> Any:
+        return self._controller.initial_state()
+
+    def step(self, state: Any, inputs: Any) -> Any:
+        self._inputs.append(inputs)
+        return self._controller.step(state, inputs)
+
+
 def _spy(parts: ReplayParts, run: Run) -> None:
-    snapshot = parts.input_port.snapshot
-
-    def spying(cycle: int, time_s: float) -> Any:
-        inputs = snapshot(cycle, time_s)
-        run.inputs.append(inputs)
-        return inputs
-
-    parts.input_port.snapshot = spying  # type: ignore[method-assign]
+    parts.controller = _Recording(parts.controller, run.inputs)
 
 
 def run_both(log: Path, parts_of: Any, **options: Any) -> tuple[Run, Run]:

@@ -5,6 +5,8 @@ Offline (default): ``replay LOG --config FILE [--set k=v ...] [--output OUT] [--
 [--filter IDS]``. Exit status: 0 done (and identical with ``--compare``), 1 ``--compare`` found a
 difference or the re-run violated a safety invariant (see invariants.py; the summary names the
 rule), 2 bad input (config, unreadable log: after writing what was produced so far).
+A BLF log is read by the native batch reader and replayed in batches (replay/fast.py, same
+result); other formats by python-can. The summary's ``reader`` says which.
 """
 
 from __future__ import annotations

@@ -35,6 +35,7 @@ import numpy.typing as npt
 
 from cps_controller.canio.batch import REASONS, BatchReceiver, BatchSender, batch_supported
 from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
+from cps_controller.canio.frame import Frame
 from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import KN_TO_N
 from cps_controller.replay.blf_fast import KIND_NAMES, STANDARD, FrameBatch
@@ -63,15 +64,23 @@ class BatchWriterLike(Protocol):
                     words: U64, extended: B) -> None: ...
 
 
-class _FrameView:
-    """What the invariant checker reads of a produced frame (one object, reused)."""
-
-    __slots__ = ("arbitration_id", "data", "timestamp")
-
-    def __init__(self) -> None:
-        self.timestamp = 0.0
-        self.arbitration_id = 0
-        self.data = b""
+def _frame_view() -> Frame:
+    """One frame object, reused for every produced frame the invariant checker reads
+    (timestamp, ID, data). A real :class:`can.Message`: compiled code checks the type."""
+    view: Frame = object.__new__(Frame)
+    view.timestamp = 0.0
+    view.arbitration_id = 0
+    view.is_extended_id = False
+    view.is_remote_frame = False
+    view.is_error_frame = False
+    view.channel = None
+    view.dlc = 8
+    view.data = bytearray(8)
+    view.is_fd = False
+    view.is_rx = True
+    view.bitrate_switch = False
+    view.error_state_indicator = False
+    return view
 
 
 def _probe_slots(contract: Contract, port: InputPort) -> dict[str, str] | str:
@@ -614,13 +623,13 @@ class _Run:
             return
         check = checker.check
         check_frame = checker.check_frame
-        view = _FrameView()
+        view = _frame_view()
         current_id = self.currents_sender.frame_id
         status_id = self.status_sender.frame_id
         current_length = self.currents_sender.length
         status_length = self.status_sender.length
-        current_bytes = current_words.astype("<u8").tobytes()
-        status_bytes = status_words.astype("<u8").tobytes()
+        current_bytes = bytearray(current_words.astype("<u8").tobytes())
+        status_bytes = bytearray(status_words.astype("<u8").tobytes())
         resync_at = set(resyncs)
         status_index = 0
         send_list = send.tolist()
@@ -631,12 +640,12 @@ class _Run:
             view.timestamp = t_ks[j]
             view.arbitration_id = current_id
             view.data = current_bytes[8 * j:8 * j + current_length]
-            check_frame(k, view)  # type: ignore[arg-type]
+            check_frame(k, view)
             if send_list[j]:
                 view.arbitration_id = status_id
                 view.data = status_bytes[8 * status_index:8 * status_index + status_length]
                 status_index += 1
-                check_frame(k, view)  # type: ignore[arg-type]
+                check_frame(k, view)
 
     def _compare(self, ks: I64, t_ks: list[float], outputs_list: list[Any],
                  current_words: U64 | None,
