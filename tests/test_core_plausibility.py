@@ -156,6 +156,19 @@ def test_a_reading_frozen_across_a_state_change_is_caught() -> None:
     assert 0 <= first(results, F.SENSOR_A) <= changed + n
 
 
+def test_readings_at_a_line_pressure_are_not_counted_as_frozen() -> None:
+    """Retracting against the end stop: p_A exactly p_T (AT open), p_B exactly p_S (no flow
+    through PB), both bit-identical while v_d changes: a chamber open to a line without flow
+    sits at it (faults.frozen_line_band_bar), so no SENSOR_x."""
+    ctrl = checked()
+    seq = [base_inputs(k, -50.0 if k < 100 else -80.0, pressure_a_pa=20e5, pressure_b_pa=P_S,
+                       position_m=0.0, velocity_m_s=0.0, position_age_s=0.0005)
+           for k in range(100 + 2 * frozen_cycles(ctrl))]
+    results = run(ctrl, seq)
+    assert {r.outputs.state for r in results[1:]} == {S.III}
+    assert all(not r.outputs.fault_flags & (F.SENSOR_A | F.SENSOR_B) for r in results)
+
+
 # --- valve line --------------------------------------------------------------------------
 
 

@@ -464,3 +464,19 @@ def test_without_position_frames_the_motion_checks_are_off_but_the_valve_line_ch
     assert 0 <= k <= index_at(bt, T_FAULT_S + LATENCY_S)
     assert_safe(pa)
     assert_safe(bt)
+
+
+def test_a_supply_collapse_with_a_fixed_supply_is_caught_by_the_valve_line() -> None:
+    """supply_collapse=60bar with supply.source = fixed, in I_R: the core cannot see p_S, but
+    chamber B on the supply line through the open PB falls far below the configured p_S: the
+    valve-line check reports it within LATENCY_S, SAFE, and the load is then held (the rod
+    moves back less than 10 mm in all)."""
+    result = run(f"supply_collapse=60bar@{T_FAULT_S}")
+    k = first_cycle(result, has_flag(result, FaultFlag.HYDRAULIC_PLAUSIBILITY))
+    assert 0 <= k <= index_at(result, T_FAULT_S + LATENCY_S)
+    event = next(e for e in result.events if e.kind == "plausibility_fault")
+    assert "supply pressure below the configured p_S" in event.fields["suspects"]  # type: ignore[operator]
+    x = result.series["x_mm"][index_at(result, T_FAULT_S):]
+    assert max(x) - x[-1] < 10.0
+    assert abs(result.series["v_mm_s"][-1]) < 1.0
+    assert_safe(result)

@@ -262,9 +262,10 @@ class FaultsConfig(_Model):
         description="consecutive rejected chamber frames that mark both chamber sensors faulty",
     )
     pressure_min_bar: float = Field(
-        default=0.5, ge=0, le=500,
-        description="plausible minimum (absolute): the sender clamps negative readings to 0 bar, "
-        "and a chamber below 0.5 bar a is cavitating or its transducer failed low",
+        default=0.02, ge=0, le=500,
+        description="plausible minimum (absolute), below one 0.05 bar LSB: the sender clamps a "
+        "transducer failing low to 0 bar, which no chamber reaches; a cavitating chamber reads "
+        "0.05..0.5 bar a and is the state machine's business, not a sensor fault",
     )
     pressure_max_bar: float = Field(default=450.0, gt=0, le=500, description="sensor range top")
     spike_filter: bool = Field(
@@ -277,6 +278,11 @@ class FaultsConfig(_Model):
         description="a chamber reading bit-identical for this long, counted only in a moving "
         "state while v_d differs by frozen_excitation_mm_s from, or the state differs from, "
         "those at the start of the run -> SENSOR_A / SENSOR_B (healthy runs: <= 165 ms)",
+    )
+    frozen_line_band_bar: float = Field(
+        default=1.0, ge=0, le=500,
+        description="readings this close to p_S or p_T are not counted as frozen: a chamber "
+        "open to a line without flow (rod at an end stop) sits exactly at it",
     )
     frozen_excitation_mm_s: float = Field(
         default=30.0, gt=0, le=5000,

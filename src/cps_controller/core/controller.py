@@ -139,6 +139,7 @@ class Controller:
         self._frozen_cycles = max(1, math.ceil(f.frozen_reading_ms * 1e-3 / self._period_s
                                                - 1e-9))
         self._frozen_excitation_m_s = f.frozen_excitation_mm_s * 1e-3
+        self._frozen_band_pa = f.frozen_line_band_bar * 1e5
         self._plaus = Plausibility(cfg, characteristic)
         self._plaus_enabled = self._plaus.enabled
         # The configured supply is what the step uses unless a plausible measured one is
@@ -223,6 +224,8 @@ class Controller:
                     fz_a_state = previous
             elif fresh and _MOVING[previous] and fz_a_run < self._frozen_cycles and (
                 previous != fz_a_state or abs(v_cmd - fz_a_vd) >= self._frozen_excitation_m_s
+            ) and abs(raw_a - p_t) > self._frozen_band_pa and abs(raw_a - p_s) > (
+                self._frozen_band_pa
             ):
                 fz_a_run += 1
             if h_a2 == h_a2 and self._spike_filter:  # two earlier readings (NaN: not yet)
@@ -239,6 +242,8 @@ class Controller:
                     fz_b_state = previous
             elif fresh and _MOVING[previous] and fz_b_run < self._frozen_cycles and (
                 previous != fz_b_state or abs(v_cmd - fz_b_vd) >= self._frozen_excitation_m_s
+            ) and abs(raw_b - p_t) > self._frozen_band_pa and abs(raw_b - p_s) > (
+                self._frozen_band_pa
             ):
                 fz_b_run += 1
             if h_b2 == h_b2 and self._spike_filter:
@@ -310,7 +315,7 @@ class Controller:
                         error_m = 0.0
                     elif error_m > plaus.error_travel_m and not trip:
                         vd = v * d
-                        trip = ("motion_against" if vd < 0.0 else
+                        trip = ("motion_against" if vd < -plaus.against_allowance_m_s else
                                 "motion_overspeed" if vd > speed_ref else "motion_stall")
             if trip:
                 latched = True

@@ -88,6 +88,8 @@ def valve_suspects(spec: LineSpec, deviation_pa: float) -> list[str]:
         suspects.append(f"{VALVE_NAMES[spec.partner_valve]} stuck open or leaking")
     if (deviation_pa > 0.0) is spec.outflow:
         suspects.append(f"{VALVE_NAMES[spec.open_valve]} stuck closed")
+    if spec.supply_line and deviation_pa < 0.0:
+        suspects.append("supply pressure below the configured p_S")
     suspects.append(f"sensor {'A' if spec.chamber_a else 'B'}")
     return suspects
 
