@@ -146,7 +146,7 @@ class FastOfflineReplay(OfflineReplay):
         """Replay ``batches``; on a reading error the partial result is in ``self.result``."""
         # The cycle loop allocates a few objects per cycle; with the set-up's objects (DBC,
         # config, modules) in the heap, the collector's full passes would cost a third of the
-        # run. Reference counting frees everything here; cycles are collected once per batch.
+        # run. Reference counting frees almost everything; _batch collects once per batch.
         collecting = gc.isenabled()
         gc.disable()
         try:
@@ -303,6 +303,9 @@ class _Run:
             result.origin_s = origin
             for batch in chain(buffered, batches):
                 self._batch(batch)
+                # The batch's per-cycle objects are gone now: a young-generation pass is cheap
+                # and frees any reference cycles they left (the run has the collector off).
+                gc.collect(1)
             # The last cycle that any frame belongs to.
             last = self.last_frame_s + TIMESTAMP_TOLERANCE_S
             k_end = self.k
@@ -380,7 +383,7 @@ class _Run:
         slots = self.slots
         values_of: list[list[Any]] = []
         times_of: list[list[Any]] = []
-        rejected_of: list[list[bool]] = []
+        rejected_of: list[npt.NDArray[np.bool_]] = []
         for slot in range(slots):
             carried_value, carried_time = self.carried[slot]
             pending = self.pending_rejected[slot]
@@ -391,7 +394,7 @@ class _Run:
             if index is None or not index.size or fed is None or batch is None:
                 values_of.append([carried_value] * n_cycles)
                 times_of.append([carried_time] * n_cycles)
-                flags = [False] * n_cycles
+                flags = np.zeros(n_cycles, np.bool_)
                 if pending and n_cycles:
                     flags[0] = True
                     pending = False
@@ -429,9 +432,16 @@ class _Run:
             flags_array[fed[index[~accepted]]] = True
             flags_array[0] |= pending
             self.pending_rejected[slot] = bool(flags_array[n_cycles])
-            rejected_of.append(flags_array[:n_cycles].tolist())
+            rejected_of.append(flags_array[:n_cycles])
+        # Rejections are rare: None for a cycle without any (the port's snapshot has cleared
+        # the flags after the previous cycle).
+        flag_rows: list[tuple[bool, ...] | None] = [None] * n_cycles
+        if rejected_of and n_cycles:
+            matrix = np.stack(rejected_of, axis=1)
+            for j in np.flatnonzero(matrix.any(axis=1)).tolist():
+                flag_rows[j] = tuple(matrix[j].tolist())
         return _Rows(list(zip(*values_of, strict=True)), list(zip(*times_of, strict=True)),
-                     list(zip(*rejected_of, strict=True)))
+                     flag_rows)
 
     def _recorded(self, batch: FrameBatch, standard: B, fed: I64, k_next: I64,
                   n_cycles: int) -> list[tuple[int, tuple[Any, ...]]]:
@@ -512,7 +522,8 @@ class _Run:
             # The port's state as feeding the frames up to this cycle would have left it.
             latest[:] = values
             times[:] = stamps
-            rejected[:] = flags
+            if flags is not None:
+                rejected[:] = flags
             inputs = snapshot(k, t_k)
             stepped = step(state, inputs)
             state = stepped.state
@@ -554,7 +565,6 @@ class _Run:
         self._check(k_list, t_ks, inputs_list, outputs_list, send, current_words,
                     status_words, resyncs)
         self._compare(ks, t_ks, outputs_list, current_words, compare_events)
-        gc.collect(1)
 
     def _status_due(self, ks: I64, position0: int) -> B:
         period_ns, status_ns = self.period_ns, self.status_period_ns
@@ -685,7 +695,7 @@ class _Rows:
     tuple per cycle in slot order."""
 
     def __init__(self, values: list[tuple[Any, ...]], times: list[tuple[Any, ...]],
-                 rejected: list[tuple[bool, ...]]) -> None:
+                 rejected: list[tuple[bool, ...] | None]) -> None:
         self.values = values
         self.times = times
         self.rejected = rejected

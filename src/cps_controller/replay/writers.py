@@ -13,6 +13,8 @@ from __future__ import annotations
 import datetime
 import struct
 import zlib
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Final
@@ -82,7 +84,8 @@ class BlfBatchWriter:
 
     max_container_size: Final = 128 * 1024
 
-    def __init__(self, path: Path, compression_level: int = -1) -> None:
+    def __init__(self, path: Path, compression_level: int = -1, *,
+                 background: bool = True) -> None:
         self._file: IO[bytes] = path.open("wb")
         self.compression_level = compression_level
         self._buffer = bytearray()
@@ -91,6 +94,10 @@ class BlfBatchWriter:
         self.start_timestamp: float | None = None
         self.stop_timestamp: float | None = None
         self._write_header(_FILE_HEADER_SIZE)
+        # zlib releases the GIL: containers are compressed and written by one worker thread,
+        # in order, while the caller goes on (offline replay only; never in a real-time loop).
+        self._pool = ThreadPoolExecutor(1, "blf-writer") if background else None
+        self._pending: deque[Future[None]] = deque()
 
     def _write_header(self, file_size: int) -> None:
         self._file.write(_FILE_HEADER.pack(
@@ -172,17 +179,25 @@ class BlfBatchWriter:
         del self._buffer[:self.max_container_size]
         if not chunk:
             return
+        self.uncompressed_size += _OBJ_BASE.size + _CONTAINER.size + len(chunk)
+        if self._pool is None:
+            self._write_container(chunk)
+            return
+        self._pending.append(self._pool.submit(self._write_container, chunk))
+        while self._pending and self._pending[0].done():
+            self._pending.popleft().result()  # raises what the worker raised
+        if len(self._pending) > 64:  # bounded memory: wait for the oldest
+            self._pending.popleft().result()
+
+    def _write_container(self, chunk: bytes) -> None:
         if self.compression_level:
             data = zlib.compress(chunk, self.compression_level)
             method = _ZLIB_DEFLATE
         else:
             data, method = chunk, 0
         size = _OBJ_BASE.size + _CONTAINER.size + len(data)
-        self._file.write(_OBJ_BASE.pack(b"LOBJ", _OBJ_BASE.size, 1, size, _LOG_CONTAINER))
-        self._file.write(_CONTAINER.pack(method, len(chunk)))
-        self._file.write(data)
-        self._file.write(b"\x00" * (size % 4))
-        self.uncompressed_size += _OBJ_BASE.size + _CONTAINER.size + len(chunk)
+        self._file.write(_OBJ_BASE.pack(b"LOBJ", _OBJ_BASE.size, 1, size, _LOG_CONTAINER)
+                         + _CONTAINER.pack(method, len(chunk)) + data + b"\x00" * (size % 4))
 
     def stop(self) -> None:
         """Write the last container and the final header; close the file."""
@@ -191,6 +206,12 @@ class BlfBatchWriter:
         try:
             while self._buffer:
                 self._flush()
+            if self._pool is not None:
+                try:
+                    while self._pending:
+                        self._pending.popleft().result()
+                finally:
+                    self._pool.shutdown()
             size = self._file.tell()
             self._file.seek(0)
             self._write_header(size)
