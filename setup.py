@@ -38,6 +38,7 @@ COMPILED: tuple[str, ...] = (
     "src/cps_controller/core/force.py",
     "src/cps_controller/core/joystick.py",
     "src/cps_controller/core/metering.py",
+    "src/cps_controller/core/plausibility.py",
     "src/cps_controller/core/quadrant.py",
     "src/cps_controller/core/supervision.py",
     "src/cps_controller/core/transitions.py",

@@ -1,11 +1,16 @@
 """Benchmark of the control core's step alone (no CAN): median and p99 per step, JSON on stdout.
 
-Inputs are realistic and changing: a sinusoidal joystick (extend / retract with pauses), a load
-force that swings from tensile to compressive, chamber pressures derived from it with the
-unloaded chamber at tank, a little sensor noise, and occasional faults (a stale chamber frame,
-an E2E error) so the fault paths run too. The inputs are built before timing starts.
+``--inputs recorded`` (default): the controller's own ``Inputs`` of lockstep runs of the
+paper-parameter scenarios (compressive, tensile, inertia, sensor_fault, joystick_loss, operator),
+re-derived from their CAN traffic by a fresh input port and re-stamped onto one continuous cycle
+grid, repeated up to ``--steps``: consistent pressures, motion and faults, every state visited.
+``--inputs synthetic``: the older generator (sinusoidal joystick, a load swinging from tensile to
+compressive, the unloaded chamber at tank). Its pressures do not match the motion, so the
+plausibility checks trip and part of it runs in SAFE (``states_visited`` shows how much).
+The inputs are built before timing starts.
 
 Usage: python tools/bench_core.py [--steps 100000] [--characteristic ideal|map] [--repeat 3]
+       [--inputs recorded|synthetic]
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cps_controller.buildinfo import build_kind
 from cps_controller.config import config_from_dict
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import Inputs
@@ -77,6 +83,48 @@ def make_inputs(steps: int, seed: int) -> list[Inputs]:
     return items
 
 
+#: Recorded inputs: the paper-parameter scenarios (ideal valves), or bucket_stick (valve map).
+RECORDED_SCENARIOS = {
+    "ideal": ("compressive", "tensile", "inertia", "sensor_fault", "joystick_loss", "operator"),
+    "map": ("bucket_stick",),
+}
+
+
+def recorded_inputs(characteristic: str, steps: int) -> tuple[Any, list[list[Inputs]]]:
+    """(config, runs): each run's Inputs (see the module docstring), repeated to ``steps``."""
+    from cps_controller.canio.contract import Contract
+    from cps_controller.canio.port import InputPort
+    from cps_controller.sim import load_run, run_lockstep
+
+    runs: list[list[Inputs]] = []
+    cfg: Any = None
+    for name in RECORDED_SCENARIOS[characteristic]:
+        scenario, cfg = load_run(name)
+        result = run_lockstep(scenario, cfg)
+        port = InputPort(Contract.from_config(cfg), cfg)
+        period_ns = cfg.cycle.period_ns
+        frames = iter(result.frames)
+        pending = next(frames, None)
+        run: list[Inputs] = []
+        for k in range(len(result.series["t_s"])):
+            t = k * period_ns * 1e-9
+            while pending is not None and pending.timestamp <= t + 1e-9:
+                port.feed(pending, t)
+                pending = next(frames, None)
+            run.append(port.snapshot(k, t))
+        runs.append(run)
+    segments: list[list[Inputs]] = []
+    total = 0
+    while total < steps:  # each segment starts from the controller's initial state
+        for run in runs:
+            segment = run[: steps - total]
+            segments.append(segment)
+            total += len(segment)
+            if total >= steps:
+                break
+    return cfg, segments
+
+
 class _EmptyStep:
     """Baseline: the same timing loop around a step that does nothing (harness overhead)."""
 
@@ -89,16 +137,18 @@ class _EmptyStep:
     state = None
 
 
-def run_once(ctrl: Any, inputs: list[Inputs]) -> list[int]:
-    state = ctrl.initial_state()
+def run_once(ctrl: Any, segments: list[list[Inputs]]) -> list[int]:
+    """Step durations (ns); each segment starts from the initial state (not timed)."""
     step = ctrl.step
     clock = time.perf_counter_ns
     durations = []
-    for item in inputs:
-        start = clock()
-        result = step(state, item)
-        durations.append(clock() - start)
-        state = result.state
+    for inputs in segments:
+        state = ctrl.initial_state()
+        for item in inputs:
+            start = clock()
+            result = step(state, item)
+            durations.append(clock() - start)
+            state = result.state
     return durations
 
 
@@ -108,21 +158,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--characteristic", choices=("ideal", "map"), default="ideal")
     parser.add_argument("--repeat", type=int, default=3, help="runs; the best median is kept")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--inputs", choices=("recorded", "synthetic"), default="recorded")
     args = parser.parse_args(argv)
     data = dict(TABLE_A1A)
     if args.characteristic == "map":
         data["valves"] = {**TABLE_A1A["valves"], "characteristic": "map",
                           "map_file": "valve_maps/seat_valve_fine_notch.csv"}  # fmt: skip
-    cfg = config_from_dict(data, "bench", REPO / "config")
+    if args.inputs == "recorded":
+        cfg, segments = recorded_inputs(args.characteristic, args.steps)
+    else:
+        cfg = config_from_dict(data, "bench", REPO / "config")
+        segments = [make_inputs(args.steps, args.seed)]
     ctrl = Controller(cfg, characteristic_from_config(cfg))
-    inputs = make_inputs(args.steps, args.seed)
     runs = []
     baseline_medians = []
     states: dict[str, int] = {}
     for _ in range(max(1, args.repeat)):
-        empty = sorted(run_once(_EmptyStep(), inputs))
+        empty = sorted(run_once(_EmptyStep(), segments))
         baseline_medians.append(empty[len(empty) // 2] / 1000.0)
-        durations = sorted(run_once(ctrl, inputs))
+        durations = sorted(run_once(ctrl, segments))
         n = len(durations)
         runs.append({
             "median_us": durations[n // 2] / 1000.0,
@@ -130,16 +184,19 @@ def main(argv: list[str] | None = None) -> int:
             "max_us": durations[-1] / 1000.0,
             "mean_us": statistics.fmean(durations) / 1000.0,
         })  # fmt: skip
-    state = ctrl.initial_state()
-    for item in inputs:
-        result = ctrl.step(state, item)
-        state = result.state
-        states[result.outputs.state.name] = states.get(result.outputs.state.name, 0) + 1
+    for inputs in segments:
+        state = ctrl.initial_state()
+        for item in inputs:
+            result = ctrl.step(state, item)
+            state = result.state
+            states[result.outputs.state.name] = states.get(result.outputs.state.name, 0) + 1
     best = min(runs, key=lambda r: r["median_us"])
     print(json.dumps({
         "benchmark": "core_step",
         "steps": args.steps,
         "characteristic": args.characteristic,
+        "inputs": args.inputs,
+        "build": build_kind(),
         "python": sys.version.split()[0],
         "machine": platform.machine(),
         **best,
