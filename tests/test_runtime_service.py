@@ -266,6 +266,8 @@ def test_one_stats_line_per_interval_with_timing_and_counters(rig: Rig) -> None:
                 "overruns", "bus_errors"):
         assert key in first
     assert first["compute_us_median"] >= 50.0  # the fake core's simulated compute
+    # On the simulated clock all compute is CPU time: the cpu channel equals compute.
+    assert first["cpu_us_median"] == first["compute_us_median"]
 
 
 def test_core_events_are_logged_as_structlog_events(rig: Rig) -> None:

@@ -23,8 +23,9 @@ def test_commit_stores_the_phase_times_and_resets_them_for_the_next_cycle() -> N
     """Phase durations written into phase_ns are stored per phase and zeroed by commit."""
     stats = CycleStats(8)
     stats.phase_ns[:] = [1, 2, 3, 4, 5]
-    stats.commit(0, 15)
+    stats.commit(0, 15, 12)
     assert [stats.channel(name).tolist() for name in PHASES] == [[1], [2], [3], [4], [5]]
+    assert stats.channel("compute").tolist() == [15] and stats.channel("cpu").tolist() == [12]
     assert stats.phase_ns == [0, 0, 0, 0, 0]
 
 

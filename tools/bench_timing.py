@@ -330,6 +330,9 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
     compute = result["controller"]["compute_us"]["compute"]
     ratios["compute_median_share_of_period"] = round(compute["median"] / (period_ns / 1e3), 4)
     ratios["compute_p99_share_of_period"] = round(compute["p99"] / (period_ns / 1e3), 4)
+    cpu = result["controller"]["compute_us"].get("cpu")
+    if cpu is not None:  # CPU time: the compute that was the thread's own, stalls left out
+        ratios["cpu_p99_share_of_period"] = round(cpu["p99"] / (period_ns / 1e3), 4)
     if "cyclictest" in result:
         ratios["missed_controller_minus_cyclictest"] = (
             c["missed_deadlines"] - result["cyclictest"]["lateness_us"]["missed_deadlines"])

@@ -23,6 +23,10 @@ class Clock(Protocol):
         """Return at (not before) ``deadline_ns``, or at once if it has passed."""
         ...
 
+    def cpu_ns(self) -> int:
+        """CPU time the calling thread has used, ns (compute minus what was taken from it)."""
+        ...
+
 
 class MonotonicClock:
     """The host's monotonic clock, sleeping then spinning to each deadline.
@@ -43,6 +47,11 @@ class MonotonicClock:
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
+
+    def cpu_ns(self) -> int:
+        # CLOCK_THREAD_CPUTIME_ID: on a VM with steal accounting, time the hypervisor took the
+        # vCPU away, and time other threads ran, is not counted.
+        return time.thread_time_ns()
 
     def sleep_until_ns(self, deadline_ns: int) -> None:
         monotonic_ns = time.monotonic_ns
@@ -75,6 +84,10 @@ class SimulatedClock:
         self.sleeps = 0
 
     def now_ns(self) -> int:
+        return self._now_ns
+
+    def cpu_ns(self) -> int:
+        """Simulated compute is all CPU: the simulated time itself."""
         return self._now_ns
 
     def sleep_until_ns(self, deadline_ns: int) -> None:

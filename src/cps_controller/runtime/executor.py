@@ -149,7 +149,9 @@ class CyclicExecutor:
             tick.lateness_ns = lateness_ns
             tick.time_s = (deadline_ns - origin_ns) * 1e-9
             tick.external_faults = FaultFlag.RUNTIME_FAULT if self._overrun_fault else 0
+            cpu_start_ns = clock.cpu_ns()
             body(tick)
+            cpu_ns = clock.cpu_ns() - cpu_start_ns
             end_ns = clock.now_ns()
             compute_ns = end_ns - start_ns
             if compute_ns > period_ns:
@@ -159,7 +161,7 @@ class CyclicExecutor:
             elif not late:
                 self._count_on_time()
             counters.cycles += 1
-            stats.commit(lateness_ns, compute_ns)
+            stats.commit(lateness_ns, compute_ns, cpu_ns)
             if slot >= next_interval_slot:
                 next_interval_slot = slot + self.interval_slots
                 if self.on_interval is not None:

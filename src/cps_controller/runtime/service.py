@@ -436,7 +436,7 @@ class ControllerService(Generic[StateT]):
 
     def _on_interval(self, stats: CycleStats, counters: ExecutorCounters) -> None:
         """The canonical stats line: once per interval, never per cycle."""
-        summary = stats.summary_us(channels=("lateness", "compute"))
+        summary = stats.summary_us(channels=("lateness", "compute", "cpu"))
         fields: dict[str, Any] = {
             "cycles": counters.cycles,
             "overruns": counters.overruns,
@@ -449,7 +449,7 @@ class ControllerService(Generic[StateT]):
             "bus_up": self.bus is not None,
             **_as_fields(self.counters),
         }
-        for channel in ("lateness", "compute"):
+        for channel in ("lateness", "compute", "cpu"):
             for key, value in summary.get(channel, {}).items():
                 fields[f"{channel}_us_{key}"] = value
         if self.input_counters is not None:
