@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from cps_controller.canio import e2e
 from cps_controller.canio.codec import MessageCodec, SignalCodec
-from cps_controller.canio.contract import Contract, RejectReason
+from cps_controller.canio.contract import Contract, RejectReason, fixed_payload_bits
 
 #: Verdict codes: 0 accepted, then one per reject reason in this order.
 REASONS: Final = (
@@ -178,18 +178,8 @@ class BatchSender:
         self.e2e = codec.e2e
         self.id_state = codec.id_state
         self.signals = tuple(contract.binding(role).signal for role in self.roles)
-        role_signals = {s.name for s in self.signals}
-        fixed_little = 0
-        fixed_big = 0
-        for sig in codec.data_signals:
-            if sig.name not in role_signals:
-                bits = (sig.raw_default & sig.mask) << sig.shift
-                if sig.little_endian:
-                    fixed_little |= bits
-                else:
-                    fixed_big |= bits
-        self._fixed_little = fixed_little
-        self._fixed_big = fixed_big
+        self._fixed_little, self._fixed_big = fixed_payload_bits(
+            codec, {s.name for s in self.signals})
         self._counter = e2e.COUNTER_MASK  # the first frame carries 0
 
     @property

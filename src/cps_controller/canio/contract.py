@@ -105,6 +105,21 @@ class RoleBinding:
     signal: SignalCodec
 
 
+def fixed_payload_bits(codec: MessageCodec, driven: set[str]) -> tuple[int, int]:
+    """The raw defaults of the data signals no role drives (names not in ``driven``), in place:
+    (little-endian payload word, big-endian payload word). Senders OR them into every frame."""
+    fixed_little = 0
+    fixed_big = 0
+    for sig in codec.data_signals:
+        if sig.name not in driven:
+            bits = (sig.raw_default & sig.mask) << sig.shift
+            if sig.little_endian:
+                fixed_little |= bits
+            else:
+                fixed_big |= bits
+    return fixed_little, fixed_big
+
+
 class FrameSender:
     """Encodes one group's values into E2E-protected frames; owns its alive counter.
 
@@ -122,16 +137,7 @@ class FrameSender:
         self._e2e = codec.e2e
         self._id_state = codec.id_state
         self._counter = e2e.COUNTER_MASK  # the first frame carries 0
-        role_signals = {b.signal.name for b in roles}
-        fixed_little = 0
-        fixed_big = 0
-        for sig in codec.data_signals:
-            if sig.name not in role_signals:
-                bits = (sig.raw_default & sig.mask) << sig.shift
-                if sig.little_endian:
-                    fixed_little |= bits
-                else:
-                    fixed_big |= bits
+        fixed_little, fixed_big = fixed_payload_bits(codec, {b.signal.name for b in roles})
         self._encoder = compile_encoder(
             [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
         )
