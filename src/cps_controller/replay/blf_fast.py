@@ -35,7 +35,7 @@ from typing import IO, Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from cps_controller.replay.sources import LogReadError
+from cps_controller.replay.sources import LogReadError, parse_blf_header
 
 FILE_HEADER: Final = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 FILE_HEADER_SIZE: Final = 144
@@ -367,14 +367,7 @@ class BlfBatchSource:
             raise
 
     def _read_header(self) -> None:
-        head = self._file.read(FILE_HEADER.size)
-        if len(head) < FILE_HEADER.size:
-            raise LogReadError(self.path, 0, f"byte {len(head)}",
-                               f"BLF header cut: {len(head)} of {FILE_HEADER_SIZE} bytes")
-        fields = FILE_HEADER.unpack(head)
-        if fields[0] != b"LOGG":
-            raise LogReadError(self.path, 0, "byte 0",
-                               f"not a BLF file (signature {fields[0]!r}, expected b'LOGG')")
+        fields = parse_blf_header(self.path, self._file.read(FILE_HEADER.size))
         header_size = int(fields[1])
         self.header_file_size = int(fields[10])
         self.object_count = int(fields[12])

@@ -66,6 +66,20 @@ class LogReadError(LogFileError):
         super().__init__(f"{path}: frame {frame_index}, {position}: {reason}")
 
 
+def parse_blf_header(path: Path, head: bytes) -> tuple[Any, ...]:
+    """The fields of the BLF file header at the start of ``head`` (python-can's layout: [1]
+    header size, [10] file size, [12] object count, [14:22] start time). Raises LogReadError
+    (frame 0) for a cut header or a wrong signature. Both BLF readers use it."""
+    if len(head) < FILE_HEADER_STRUCT.size:
+        raise LogReadError(path, 0, f"byte {len(head)}",
+                           f"BLF header cut: {len(head)} of {FILE_HEADER_SIZE} bytes")
+    fields: tuple[Any, ...] = FILE_HEADER_STRUCT.unpack_from(head)
+    if fields[0] != b"LOGG":
+        raise LogReadError(path, 0, "byte 0",
+                           f"not a BLF file (signature {fields[0]!r}, expected b'LOGG')")
+    return fields
+
+
 def log_format(path: Path) -> tuple[str, bool]:
     """(suffix, gzipped) of a log path, e.g. ``('.asc', True)`` for ``x.asc.gz``."""
     suffixes = [s.lower() for s in path.suffixes]
@@ -197,14 +211,7 @@ class LogSource:
         self._reader = can.MF4Reader(self.path)
 
     def _check_blf_header(self, raw: IO[bytes]) -> None:
-        head = raw.read(FILE_HEADER_SIZE)
-        if len(head) < FILE_HEADER_STRUCT.size:
-            raise LogReadError(self.path, 0, f"byte {len(head)}",
-                               f"BLF header cut: {len(head)} of {FILE_HEADER_SIZE} bytes")
-        fields = FILE_HEADER_STRUCT.unpack_from(head)
-        if fields[0] != b"LOGG":
-            raise LogReadError(self.path, 0, "byte 0",
-                               f"not a BLF file (signature {fields[0]!r}, expected b'LOGG')")
+        fields = parse_blf_header(self.path, raw.read(FILE_HEADER_SIZE))
         self._blf_header_size = int(fields[10])
         self._blf_object_count = int(fields[12])
 
