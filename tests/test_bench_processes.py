@@ -31,9 +31,15 @@ pytestmark = pytest.mark.bench
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = "compressive"
+# Relaxed for this VM's multi-10-ms stalls, in the live run and its lockstep reference alike:
+# input time-outs long enough that a stalled plant process does not look like a sensor fault,
+# and no hydraulic plausibility checks. A stall of the plant longer than its driver timeout
+# (20 ms; up to 90 ms seen here) really closes the valves while the controller commands
+# motion, so the motion check rightly reports a stall and goes SAFE, which is not the
+# scenario's state sequence. The checks are tested in lockstep (test_reliability_faults.py).
 BENCH_SET = [
     "timeouts.chamber_pressures_ms=1000", "timeouts.joystick_ms=1000",
-    "runtime.safe_after_overruns=1000",
+    "runtime.safe_after_overruns=1000", "faults.plausibility_checks=false",
 ]
 START_TIMEOUT_S = 20.0
 # compressive.toml: the 40 kN load is fully in from 2.5 s to 5.0 s, extending at 200 mm/s

@@ -39,10 +39,12 @@ import numpy.typing as npt
 REPO = Path(__file__).resolve().parents[1]
 QUANTILES = (("median", 0.5), ("p99", 0.99), ("p99.9", 0.999))
 # As in tests/test_bench_processes.py: input time-outs long enough that a VM stall of the plant
-# process does not look like a sensor fault, so the controller really controls all along.
+# process does not look like a sensor fault, so the controller really controls all along, and
+# no plausibility checks (a plant stall longer than its driver timeout really stops the rod,
+# which the motion check rightly reports by going SAFE).
 BENCH_SET = [
     "timeouts.chamber_pressures_ms=1000", "timeouts.joystick_ms=1000",
-    "runtime.safe_after_overruns=1000",
+    "runtime.safe_after_overruns=1000", "faults.plausibility_checks=false",
 ]
 HISTOGRAM_US = 200_000  # cyclictest buckets (1 us each) up to 200 ms: VM stalls fit
 
