@@ -92,27 +92,14 @@ RECORDED_SCENARIOS = {
 
 def recorded_inputs(characteristic: str, steps: int) -> tuple[Any, list[list[Inputs]]]:
     """(config, runs): each run's Inputs (see the module docstring), repeated to ``steps``."""
-    from cps_controller.canio.contract import Contract
-    from cps_controller.canio.port import InputPort
-    from cps_controller.sim import load_run, run_lockstep
+    from bench_simulate import record_inputs  # tools/ is on sys.path when run as a script
+    from cps_controller.sim import load_run
 
     runs: list[list[Inputs]] = []
     cfg: Any = None
     for name in RECORDED_SCENARIOS[characteristic]:
         scenario, cfg = load_run(name)
-        result = run_lockstep(scenario, cfg)
-        port = InputPort(Contract.from_config(cfg), cfg)
-        period_ns = cfg.cycle.period_ns
-        frames = iter(result.frames)
-        pending = next(frames, None)
-        run: list[Inputs] = []
-        for k in range(len(result.series["t_s"])):
-            t = k * period_ns * 1e-9
-            while pending is not None and pending.timestamp <= t + 1e-9:
-                port.feed(pending, t)
-                pending = next(frames, None)
-            run.append(port.snapshot(k, t))
-        runs.append(run)
+        runs.append(record_inputs(scenario, cfg))
     segments: list[list[Inputs]] = []
     total = 0
     while total < steps:  # each segment starts from the controller's initial state

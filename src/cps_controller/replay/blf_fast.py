@@ -35,7 +35,7 @@ from typing import IO, Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from cps_controller.replay.sources import LogReadError, parse_blf_header
+from cps_controller.replay.sources import LogReadError, log_size_bytes, parse_blf_header
 
 FILE_HEADER: Final = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 FILE_HEADER_SIZE: Final = 144
@@ -350,12 +350,7 @@ class BlfBatchSource:
         self.skipped_objects: Counter[str] = Counter()  # BLF objects that are not frames
         self.tail_bytes = 0
         self._offset = 0  # file offset of the object being read
-        try:
-            self.size_bytes = self.path.stat().st_size
-        except OSError as err:
-            raise LogReadError(self.path, 0, "opening", err.strerror or str(err)) from err
-        if self.size_bytes == 0:
-            raise LogReadError(self.path, 0, "byte 0", "the file is empty")
+        self.size_bytes = log_size_bytes(self.path)
         try:
             self._file: IO[bytes] = self.path.open("rb")
         except OSError as err:

@@ -66,6 +66,17 @@ class LogReadError(LogFileError):
         super().__init__(f"{path}: frame {frame_index}, {position}: {reason}")
 
 
+def log_size_bytes(path: Path) -> int:
+    """The log file's size in bytes, > 0. Raises LogReadError if it cannot be read or is empty."""
+    try:
+        size = path.stat().st_size
+    except OSError as err:
+        raise LogReadError(path, 0, "opening", err.strerror or str(err)) from err
+    if size == 0:
+        raise LogReadError(path, 0, "byte 0", "the file is empty")
+    return size
+
+
 def parse_blf_header(path: Path, head: bytes) -> tuple[Any, ...]:
     """The fields of the BLF file header at the start of ``head`` (python-can's layout: [1]
     header size, [10] file size, [12] object count, [14:22] start time). Raises LogReadError
@@ -163,12 +174,7 @@ class LogSource:
             raise LogReadError(self.path, 0, "file name", (
                 f"unknown log format {self.suffix or '(no suffix)'!r}; "
                 f"readable: {', '.join(READ_SUFFIXES)} (text formats also as .gz)"))
-        try:
-            self.size_bytes = self.path.stat().st_size
-        except OSError as err:
-            raise LogReadError(self.path, 0, "opening", err.strerror or str(err)) from err
-        if self.size_bytes == 0:
-            raise LogReadError(self.path, 0, "byte 0", "the file is empty")
+        self.size_bytes = log_size_bytes(self.path)
         self._open()
 
     # --- set-up ---------------------------------------------------------------------------
