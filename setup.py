@@ -50,6 +50,10 @@ COMPILED: tuple[str, ...] = (
     "src/cps_controller/plant/node.py",
     "src/cps_controller/plant/operator.py",
     "src/cps_controller/plant/valves.py",
+    "src/cps_controller/runtime/clock.py",
+    "src/cps_controller/runtime/executor.py",
+    "src/cps_controller/runtime/service.py",
+    "src/cps_controller/runtime/stats.py",
     "src/cps_controller/schedule.py",
     "src/cps_controller/sim.py",
 )

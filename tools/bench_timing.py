@@ -146,7 +146,8 @@ def record_stream(scenario_name: str, cycles: int, path: Path) -> None:
                 writer.on_message_received(frame)
 
 
-def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: Path) -> int:
+def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: Path,
+                            extra_set: list[str]) -> int:
     """The controller's real service loop fed by a recorded stream (see RecordedStream)."""
     import can
 
@@ -156,7 +157,7 @@ def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: 
     from cps_controller.runtime.wiring import build_service
 
     cfg = load_config(config, [f"runtime.stats_interval_s={cycles * 0.0015 * 2 + 10}",
-                               *BENCH_SET])
+                               *BENCH_SET, *extra_set])
     with can.BLFReader(stream_path) as reader:
         stream = RecordedStream(list(reader))
     service = build_service(cfg, bus=stream)
@@ -241,17 +242,23 @@ def start_remote(args: argparse.Namespace, cycles: int, config: Path, work: Path
         [*cli(), "run", "--config", str(config), "--interface", "remote", "--channel", url,
          "--max-cycles", str(cycles), "--set", f"runtime.stats_interval_s={run_s * 2}",
          "--timing-dump", str(work / "controller.npy"),
-         *[a for item in BENCH_SET for a in ("--set", item)]],
+         *[a for item in [*BENCH_SET, *args.set] for a in ("--set", item)]],
         stderr=logs["controller"], stdout=logs["controller"], env=env)
     processes.append(controller)
     return controller
 
 
 def phase_summary(samples: npt.NDArray[np.int64]) -> dict[str, Any]:
+    """Every channel but lateness, plus ``warm_up_plus_compute``: the work the controller does
+    per period (the warm-up before the deadline and the cycle after it), spinning left out."""
     from cps_controller.runtime.stats import CHANNELS, summarise_ns
 
-    return {name: summarise_ns(samples[index], QUANTILES)
-            for index, name in enumerate(CHANNELS) if name != "lateness"}
+    summary = {name: summarise_ns(samples[index], QUANTILES)
+               for index, name in enumerate(CHANNELS) if name != "lateness"}
+    work = samples[CHANNELS.index("warm_up")] + samples[CHANNELS.index("compute")]
+    summary["warm_up_plus_compute"] = summarise_ns(work, QUANTILES)
+    summary["warm_ups_run"] = int(np.count_nonzero(samples[CHANNELS.index("warm_up")]))
+    return summary
 
 
 def benchmark(args: argparse.Namespace) -> dict[str, Any]:
@@ -278,7 +285,8 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
             controller = subprocess.Popen(
                 [sys.executable, __file__, "--recorded-controller", "--config", str(config),
                  "--stream", str(work / "stream.blf"), "--cycles", str(cycles),
-                 "--dump", str(work / "controller.npy")],
+                 "--dump", str(work / "controller.npy"),
+                 *[a for item in args.set for a in ("--set", item)]],
                 stderr=logs["controller"], stdout=logs["controller"], env=env)
             processes.append(controller)
         else:
@@ -316,6 +324,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
         "duration_s": args.duration,
         "scenario": args.scenario,
         "source": args.source,
+        "controller_set": args.set,
         "work_dir": str(work),
         "controller": {"lateness_us": lateness_summary(ctrl[0], period_ns, tolerance_ns),
                        "compute_us": phase_summary(ctrl)},
@@ -361,13 +370,17 @@ def main() -> int:
     parser.add_argument("--source", choices=("remote", "recorded"), default="remote",
                         help="remote: plant process over a hub (default); recorded: the "
                              "controller fed in-process by a recorded stream")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="config override for the controller only (repeatable), e.g. "
+                             "runtime.warm_up_us=0")
     parser.add_argument("--recorded-controller", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--stream", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.empty_loop:
         return run_empty_loop(args.config, args.cycles, args.dump)
     if args.recorded_controller:
-        return run_recorded_controller(args.config, args.stream, args.cycles, args.dump)
+        return run_recorded_controller(args.config, args.stream, args.cycles, args.dump,
+                                       args.set)
     from cps_controller.buildinfo import build_kind
 
     load_before = os.getloadavg()[0]

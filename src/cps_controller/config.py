@@ -447,6 +447,9 @@ class RuntimeConfig(_Model):
     """Real-time loop settings (used by ``run``; ignored by lockstep simulation and replay)."""
 
     spin_margin_us: float = Field(default=200.0, ge=0, le=100_000)
+    # Rehearse decode, step and encode this long before each deadline, so that the cycle
+    # finds its code and data in the CPU caches (runtime/executor.py); 0 = off, < one period.
+    warm_up_us: float = Field(default=150.0, ge=0, le=100_000)
     late_tolerance_us: float = Field(default=500.0, ge=0, le=1_000_000)
     safe_after_overruns: int = Field(default=10, ge=1, le=1_000_000, description="consecutive")
     sched_fifo_priority: int = Field(default=80, ge=0, le=99, description="0 = do not ask")
@@ -522,6 +525,11 @@ class CpsConfig(_Model):
                     f"dither.amplitude_ma = {self.dither.amplitude_ma} exceeds half the "
                     f"proportional range ({0.5 * span_ma:.0f} mA)"
                 )
+        if self.runtime.warm_up_us * 1e-3 >= self.cycle.period_ms:
+            raise ValueError(
+                f"runtime.warm_up_us = {self.runtime.warm_up_us} must be shorter than one cycle "
+                f"({self.cycle.period_ms * 1e3:g} us)"
+            )
         for field in ("joystick_ms", "chamber_pressures_ms", "supply_pressures_ms", "position_ms"):
             timeout_ms = getattr(self.timeouts, field)
             if timeout_ms < self.cycle.period_ms:

@@ -45,8 +45,8 @@ I64 = npt.NDArray[np.int64]
 U64 = npt.NDArray[np.uint64]
 I8 = npt.NDArray[np.int8]
 
-_PAIR = np.array(e2e.CRC8_PAIR_TABLE, np.uint8)
-_TABLE = np.array(e2e.CRC8_TABLE, np.uint8)
+_PAIR = np.frombuffer(e2e.CRC8_PAIR_TABLE, np.uint8)
+_TABLE = np.frombuffer(e2e.CRC8_TABLE, np.uint8)
 _M16 = np.uint64(0xFFFF)
 
 

@@ -193,6 +193,23 @@ class FrameSender:
         return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
                      self._length, word.to_bytes(self._length, "little"))
 
+    def rehearse_of(self, timestamp_s: float, *values: float) -> can.Message:
+        """As :meth:`frame_of` with the next counter, but the alive counter does not advance.
+
+        For the live loop's warm-up before a deadline (``runtime.warm_up_us``): the same code
+        runs, the frame is thrown away and the next real frame carries the counter it would
+        have carried anyway.
+        """
+        try:
+            word: int = self._encode_positional(*values)
+        except (TypeError, ValueError, OverflowError):
+            word = self._encode(self._sanitised(dict(zip(self.roles, values, strict=False))))
+        if self._e2e:
+            word |= ((self._counter + 1) & e2e.COUNTER_MASK) << e2e.COUNTER_SHIFT
+            word |= e2e.e2e_crc_of_word(self._id_state, word)
+        return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
+                     self._length, word.to_bytes(self._length, "little"))
+
     def _sanitised(self, values: Mapping[str, Any]) -> dict[str, float]:
         # Slow path for non-numeric input: anything float() refuses becomes NaN -> default.
         clean: dict[str, float] = {}
@@ -232,6 +249,7 @@ class FrameReceiver:
         self._id_state = codec.id_state
         self._last_counter = 0
         self._last_time_s: float | None = None
+        self._last_word = -1  # payload of the last frame that passed DLC/CRC/counter, -1 = none
         self._has_big = any(not b.signal.little_endian for b in roles)
         self._bindings = tuple(roles)
         pairs = [(b.role, b.signal) for b in roles]
@@ -299,6 +317,7 @@ class FrameReceiver:
                         f"{self.codec.name}: alive counter {previous} -> {counter} "
                         f"(+{step} > {self.max_counter_jump})",
                     )
+        self._last_word = word
         return word
 
     def _big(self, word: int) -> int:
@@ -339,6 +358,23 @@ class FrameReceiver:
         if index >= 0:
             return self._out_of_range(index, word, big)
         return word
+
+    def rehearse(self) -> int:
+        """Run the CRC and the decoding of the last accepted payload again, changing nothing.
+
+        The live loop calls this shortly before a deadline so that the code and tables the
+        next frame needs are in the CPU caches (``runtime.warm_up_us``). No counter, no alive
+        counter and no stored value changes. Returns the number of values decoded (0 if no
+        frame has passed yet, or the payload decodes out of range).
+        """
+        word = self._last_word
+        if word < 0:
+            return 0
+        e2e.e2e_crc_of_word(self._id_state, word)
+        values = self._decode_tuple(word, self._big(word) if self._has_big else 0)
+        if type(values) is int:
+            return 0
+        return len(values)
 
     def values_of_word(self, word: int) -> dict[str, float]:
         """Values by role of a payload that :meth:`accept_word` passed."""

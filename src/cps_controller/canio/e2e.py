@@ -26,27 +26,30 @@ COUNTER_MASK = 0xF
 E2E_FRAME_LENGTH = 8  # the CRC covers bytes 1..7, so protected frames have exactly 8 bytes
 
 
-def _build_table() -> tuple[int, ...]:
+def _build_table() -> bytes:
     table = []
     for byte in range(256):
         crc = byte
         for _ in range(8):
             crc = ((crc << 1) ^ CRC8_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
         table.append(crc)
-    return tuple(table)
+    return bytes(table)
 
 
-CRC8_TABLE: tuple[int, ...] = _build_table()
+# The tables are ``bytes``, one byte per entry: the pair table takes 64 KiB, where a tuple of
+# ints would take 512 KiB of pointers. Between two cycles of the live loop the caches go cold;
+# the smaller table is what still sits in L2 when the next frame is checked.
+CRC8_TABLE: bytes = _build_table()
 
 
-def _build_pair_table(table: tuple[int, ...]) -> tuple[int, ...]:
+def _build_pair_table(table: bytes) -> bytes:
     # Index = first byte | second byte << 8 (the order the bytes have in a little-endian word),
     # value = register after both bytes. The register XORs into the first byte only, so a
     # caller computes PAIR[register ^ (word & 0xFFFF)].
-    return tuple(table[table[index & 0xFF] ^ (index >> 8)] for index in range(1 << 16))
+    return bytes(table[table[index & 0xFF] ^ (index >> 8)] for index in range(1 << 16))
 
 
-CRC8_PAIR_TABLE: tuple[int, ...] = _build_pair_table(CRC8_TABLE)
+CRC8_PAIR_TABLE: bytes = _build_pair_table(CRC8_TABLE)
 
 
 def crc8_update(register: int, data: Iterable[int]) -> int:

@@ -161,6 +161,24 @@ class InputPort:
 
     def snapshot(self, cycle: int, time_s: float) -> Inputs:
         """The core's inputs at ``time_s``; clears the per-cycle rejection flags. Never raises."""
+        inputs = self._assemble(cycle, time_s)
+        rejected = self._rejected_since
+        for index in range(len(rejected)):
+            rejected[index] = False
+        return inputs
+
+    def rehearse(self, cycle: int, time_s: float) -> Inputs:
+        """Check and decode every group's last accepted payload again and assemble the inputs
+        at ``time_s``, changing nothing: no counter, no flag, no stored value.
+
+        The live loop's warm-up before a deadline (``runtime.warm_up_us``): the next cycle's
+        feed and snapshot then find their code and tables in the CPU caches.
+        """
+        for receiver in self._receiver_of_slot:
+            receiver.rehearse()
+        return self._assemble(cycle, time_s)
+
+    def _assemble(self, cycle: int, time_s: float) -> Inputs:
         latest = self._latest
         times = self._time_s
         rejected = self._rejected_since
@@ -211,8 +229,6 @@ class InputPort:
             0,
             x_m, v_m_s, INF if t_p is None else time_s - t_p,
         ))
-        for index in range(len(rejected)):
-            rejected[index] = False
         return inputs
 
 
@@ -245,11 +261,32 @@ class OutputPort:
         self, outputs: Outputs, overruns: int, timestamp_s: float = 0.0
     ) -> can.Message:
         """State, fault flags (16 bits), load force (kN), metering xi, overruns (saturating)."""
-        try:
-            state = float(int(outputs.state))
-            flags = float(int(outputs.fault_flags) & 0xFFFF)
-        except (TypeError, ValueError, OverflowError):
-            state, flags = math.nan, math.nan
+        state, flags = _state_and_flags(outputs)
         return self._status.frame_of(
             timestamp_s, state, flags, outputs.load_force_n / KN_TO_N, outputs.metering, overruns
         )
+
+    def rehearse(self, outputs: Outputs, overruns: int, timestamp_s: float = 0.0) -> int:
+        """Encode both frames for ``outputs`` and throw them away; no alive counter advances.
+
+        The live loop's warm-up before a deadline (``runtime.warm_up_us``). Returns the number
+        of payload bytes encoded.
+        """
+        currents = self._currents.rehearse_of(
+            timestamp_s, outputs.current_pa_ma, outputs.current_at_ma, outputs.current_pb_ma,
+            outputs.current_bt_ma,
+        )
+        state, flags = _state_and_flags(outputs)
+        status = self._status.rehearse_of(
+            timestamp_s, state, flags, outputs.load_force_n / KN_TO_N, outputs.metering, overruns
+        )
+        return len(currents.data) + len(status.data)
+
+
+def _state_and_flags(outputs: Outputs) -> tuple[float, float]:
+    # NaN (sent as the signals' defaults) for a state or flags that are not integers: the
+    # encoder must never raise.
+    try:
+        return float(int(outputs.state)), float(int(outputs.fault_flags) & 0xFFFF)
+    except (TypeError, ValueError, OverflowError):
+        return math.nan, math.nan

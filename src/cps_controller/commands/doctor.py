@@ -164,6 +164,7 @@ def would_use(config: Path, overrides: list[str]) -> dict[str, Any]:
                 "bitrate": cfg.bus.bitrate, "reopen_delay_ms": cfg.bus.reopen_delay_ms},
         "period_us": settings.period_ns / 1e3,
         "spin_margin_us": settings.spin_margin_ns / 1e3,
+        "warm_up_us": settings.warm_up_lead_ns / 1e3,
         "late_tolerance_us": settings.late_tolerance_ns / 1e3,
         "safe_after_overruns": settings.safe_after_overruns,
         "sched_fifo_priority": cfg.runtime.sched_fifo_priority,

@@ -9,6 +9,16 @@ the past are skipped (counted as missed), never caught up in a burst and never a
 drift. ``safe_after_overruns`` consecutive overruns raise :attr:`FaultFlag.RUNTIME_FAULT` in the
 tick's ``external_faults`` (the core goes SAFE); as many consecutive on-time cycles clear it.
 
+Warm-up (optional, ``warm_up_lead_ns`` > 0 and a ``warm_up`` callable): the clock wakes (sleep,
+then spin, as for a deadline) ``warm_up_lead_ns`` before the deadline, the warm-up runs once,
+and the clock spins on to the deadline. The service's warm-up rehearses the cycle's pure parts
+(decode, core step, encode) on the latest data and throws the results away, so the cycle that
+starts at the deadline finds much of its code and data in the CPU caches: after 1.4 ms of sleep
+on a shared host they are cold, and the cycle runs several times slower than back to back
+(BENCHMARKS.md). The warm-up is skipped when the wake-up comes too late (less than half the
+lead left) and gets the deadline to stop early; its wall time is recorded per cycle (the
+``warm_up`` channel), apart from compute.
+
 The executor raises nothing once :meth:`CyclicExecutor.run` is running, except what the body
 raises: the body (the controller service) is responsible for turning its faults into flags.
 """
@@ -58,10 +68,15 @@ class ExecutorCounters:
     consecutive_overruns: int = 0
     consecutive_on_time: int = 0
     overrun_fault_raised: int = 0  # times FaultFlag.RUNTIME_FAULT was raised
+    warm_ups: int = 0  # warm-ups run before a deadline
+    warm_ups_skipped: int = 0  # warm-ups left out because the wake-up came too late
 
 
 CycleBody = Callable[[Tick], None]
 """The work of one cycle; reads the tick, writes phase times into the stats' ``phase_ns``."""
+
+WarmUp = Callable[[int, int], None]
+"""Rehearses the next cycle without side effects: ``warm_up(slot, deadline_ns)``."""
 
 IntervalHook = Callable[[CycleStats, ExecutorCounters], None]
 """Called once per stats interval, after a cycle's body, with that interval's samples."""
@@ -78,6 +93,8 @@ class CyclicExecutor:
         stats: ring of per-cycle timings; sized to one stats interval.
         stats_interval_ns: how often ``on_interval`` is called, ns of grid time, > 0.
         on_interval: the once-per-interval hook (the structlog line), or None.
+        warm_up_lead_ns: how long before each deadline a warm-up starts, ns, 0 (off) up to
+            one period (exclusive).
     """
 
     def __init__(
@@ -89,6 +106,7 @@ class CyclicExecutor:
         stats: CycleStats,
         stats_interval_ns: int,
         on_interval: IntervalHook | None = None,
+        warm_up_lead_ns: int = 0,
     ) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns = {period_ns} must be > 0")
@@ -98,6 +116,9 @@ class CyclicExecutor:
             raise ValueError(f"safe_after_overruns = {safe_after_overruns} must be >= 1")
         if stats_interval_ns <= 0:
             raise ValueError(f"stats_interval_ns = {stats_interval_ns} must be > 0")
+        if not 0 <= warm_up_lead_ns < period_ns:
+            raise ValueError(
+                f"warm_up_lead_ns = {warm_up_lead_ns} must be in 0..{period_ns - 1} (one period)")
         self.clock = clock
         self.period_ns = period_ns
         self.late_tolerance_ns = late_tolerance_ns
@@ -105,6 +126,7 @@ class CyclicExecutor:
         self.stats = stats
         self.interval_slots = max(1, stats_interval_ns // period_ns)
         self.on_interval = on_interval
+        self.warm_up_lead_ns = warm_up_lead_ns
         self.counters = ExecutorCounters()
         self.tick = Tick()
         self.origin_ns = 0
@@ -116,15 +138,18 @@ class CyclicExecutor:
         return self._overrun_fault
 
     def run(self, body: CycleBody, should_stop: Callable[[], bool],
-            max_cycles: int | None = None) -> ExecutorCounters:
+            max_cycles: int | None = None, warm_up: WarmUp | None = None) -> ExecutorCounters:
         """Run ``body`` every period until ``should_stop()`` or ``max_cycles`` cycles ran.
 
         The grid's origin is "now": slot 0 runs at once, slot k at origin + k * period (the
-        same numbering as a lockstep run's cycle k). Returns the counters.
+        same numbering as a lockstep run's cycle k). ``warm_up`` runs before each deadline
+        but the first when ``warm_up_lead_ns`` > 0 (module docstring). Returns the counters.
         """
         clock = self.clock
         period_ns = self.period_ns
         tolerance_ns = self.late_tolerance_ns
+        lead_ns = self.warm_up_lead_ns if warm_up is not None else 0
+        min_left_ns = lead_ns // 2
         tick = self.tick
         counters = self.counters
         stats = self.stats
@@ -135,6 +160,16 @@ class CyclicExecutor:
             if max_cycles is not None and counters.cycles >= max_cycles:
                 break
             deadline_ns = origin_ns + slot * period_ns
+            warm_up_ns = 0
+            if warm_up is not None and lead_ns and slot:
+                clock.sleep_until_ns(deadline_ns - lead_ns)
+                warm_start_ns = clock.now_ns()
+                if deadline_ns - warm_start_ns >= min_left_ns:
+                    warm_up(slot, deadline_ns)
+                    warm_up_ns = clock.now_ns() - warm_start_ns
+                    counters.warm_ups += 1
+                else:
+                    counters.warm_ups_skipped += 1
             clock.sleep_until_ns(deadline_ns)
             start_ns = clock.now_ns()
             lateness_ns = start_ns - deadline_ns
@@ -161,7 +196,7 @@ class CyclicExecutor:
             elif not late:
                 self._count_on_time()
             counters.cycles += 1
-            stats.commit(lateness_ns, compute_ns, cpu_ns)
+            stats.commit(lateness_ns, compute_ns, cpu_ns, warm_up_ns)
             if slot >= next_interval_slot:
                 next_interval_slot = slot + self.interval_slots
                 if self.on_interval is not None:

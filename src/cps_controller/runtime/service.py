@@ -60,6 +60,8 @@ class InputPortLike(Protocol):
 
     def snapshot(self, cycle: int, time_s: float) -> Inputs: ...
 
+    def rehearse(self, cycle: int, time_s: float) -> Inputs: ...
+
 
 class OutputPortLike(Protocol):
     """``canio.OutputPort``: ``Outputs`` to E2E-protected frames."""
@@ -67,6 +69,8 @@ class OutputPortLike(Protocol):
     def currents_frame(self, outputs: Outputs, timestamp_s: float) -> can.Message: ...
 
     def status_frame(self, outputs: Outputs, overruns: int, timestamp_s: float) -> can.Message: ...
+
+    def rehearse(self, outputs: Outputs, overruns: int, timestamp_s: float) -> int: ...
 
 
 class StepResultLike(Protocol[StateT_co]):
@@ -91,6 +95,9 @@ class ControllerLike(Protocol[StateT]):
 BusOpener = Callable[[], BusLike]
 """Opens the configured bus; raises (``BusError`` or anything) if it cannot."""
 
+WARM_UP_GUARD_NS = 20_000
+"""The warm-up starts no further part (core step, encode) closer than this to the deadline, ns."""
+
 SAFE_OUTPUTS = Outputs(state=ControlState.SAFE)
 """All four currents 0 mA: every seat valve closed, the load held."""
 
@@ -107,6 +114,7 @@ class ServiceCounters:
     status_frames_sent: int = 0
     drain_limit_hits: int = 0
     cycle_errors: int = 0
+    warm_up_errors: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -244,8 +252,9 @@ class ControllerService(Generic[StateT]):
             self.notifier.notify("READY=1")
         log.info("loop_started", period_us=self.executor.period_ns / 1e3,
                  status_period_ms=self.timing.status_period_ns / 1e6)
+        warm_up = self._warm_up if self.executor.warm_up_lead_ns > 0 else None
         counters = self.executor.run(self._cycle, lambda: self.stop_reason is not None,
-                                     max_cycles)
+                                     max_cycles, warm_up)
         fields = _as_fields(self.counters)
         if self.input_counters is not None:
             for key, value in _as_fields(self.input_counters()).items():
@@ -356,6 +365,28 @@ class ControllerService(Generic[StateT]):
             if self.notifier is not None and self.bus is not None:
                 self.notifier.notify("WATCHDOG=1")
 
+    def _warm_up(self, slot: int, deadline_ns: int) -> None:
+        """The executor's warm-up before a deadline: decode, step and encode rehearsed on the
+        latest data, results thrown away. Changes nothing the cycle sees: the port's values,
+        counters and flags, the core's state, the alive counters. Stops between parts once the
+        deadline is less than ``WARM_UP_GUARD_NS`` away (the cycle must start on time). Never
+        raises."""
+        if self.bus is None:
+            return
+        clock = self.clock
+        last_start_ns = deadline_ns - WARM_UP_GUARD_NS
+        try:
+            time_s = self._time_s(deadline_ns)
+            inputs = self.input_port.rehearse(slot, time_s)
+            if clock.now_ns() >= last_start_ns:
+                return
+            result = self.controller.step(self.state, inputs)  # pure: the result is dropped
+            if clock.now_ns() >= last_start_ns:
+                return
+            self.output_port.rehearse(result.outputs, self.executor.counters.overruns, time_s)
+        except Exception:  # the real cycle meets (and logs) the same fault; count it here
+            self.counters.warm_up_errors += 1
+
     def _drain(self, frames: list[can.Message | None]) -> int:
         bus = self.bus
         if bus is None:
@@ -436,20 +467,22 @@ class ControllerService(Generic[StateT]):
 
     def _on_interval(self, stats: CycleStats, counters: ExecutorCounters) -> None:
         """The canonical stats line: once per interval, never per cycle."""
-        summary = stats.summary_us(channels=("lateness", "compute", "cpu"))
+        summary = stats.summary_us(channels=("lateness", "compute", "cpu", "warm_up"))
         fields: dict[str, Any] = {
             "cycles": counters.cycles,
             "overruns": counters.overruns,
             "late_starts": counters.late_starts,
             "long_computes": counters.long_computes,
             "missed_slots": counters.missed_slots,
+            "warm_ups": counters.warm_ups,
+            "warm_ups_skipped": counters.warm_ups_skipped,
             "overrun_fault": self.executor.overrun_fault,
             "state": self.outputs.state.name,
             "fault_flags": int(self.outputs.fault_flags),
             "bus_up": self.bus is not None,
             **_as_fields(self.counters),
         }
-        for channel in ("lateness", "compute", "cpu"):
+        for channel in ("lateness", "compute", "cpu", "warm_up"):
             for key, value in summary.get(channel, {}).items():
                 fields[f"{channel}_us_{key}"] = value
         if self.input_counters is not None:

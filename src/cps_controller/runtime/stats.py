@@ -17,9 +17,10 @@ import numpy.typing as npt
 PHASES: tuple[str, ...] = ("drain", "decode", "step", "encode", "send")
 """Phases of one controller cycle, in order; indices into :attr:`CycleStats.phase_ns`."""
 
-CHANNELS: tuple[str, ...] = ("lateness", "compute", "cpu", *PHASES)
+CHANNELS: tuple[str, ...] = ("lateness", "compute", "cpu", "warm_up", *PHASES)
 """Per-cycle samples: wake-up lateness, compute (wall time of the cycle body), cpu (the thread's
-CPU time in the body: compute minus time the thread did not run, such as a VM stall), phases."""
+CPU time in the body: compute minus time the thread did not run, such as a VM stall), warm_up
+(wall time of the rehearsal before the deadline, 0 when none ran), phases."""
 _FIRST_PHASE = CHANNELS.index(PHASES[0])
 
 DEFAULT_QUANTILES: tuple[tuple[str, float], ...] = (("median", 0.5), ("p99", 0.99))
@@ -47,14 +48,16 @@ class CycleStats:
         self._next = 0
         self._count = 0
 
-    def commit(self, lateness_ns: int, compute_ns: int, cpu_ns: int = 0) -> None:
-        """Store one cycle: lateness, compute, CPU time and the current :attr:`phase_ns`.
-        Real-time safe."""
+    def commit(self, lateness_ns: int, compute_ns: int, cpu_ns: int = 0,
+               warm_up_ns: int = 0) -> None:
+        """Store one cycle: lateness, compute, CPU time, warm-up and the current
+        :attr:`phase_ns`. Real-time safe."""
         column = self._next
         samples = self._samples
         samples[0, column] = lateness_ns
         samples[1, column] = compute_ns
         samples[2, column] = cpu_ns
+        samples[3, column] = warm_up_ns
         phase_ns = self.phase_ns
         for index in range(len(phase_ns)):
             samples[_FIRST_PHASE + index, column] = phase_ns[index]

@@ -35,6 +35,7 @@ class LoopSettings:
     safe_after_overruns: int
     stats_interval_ns: int
     stats_capacity: int
+    warm_up_lead_ns: int = 0
 
     @classmethod
     def from_config(cls, cfg: CpsConfig) -> LoopSettings:
@@ -48,6 +49,7 @@ class LoopSettings:
             safe_after_overruns=cfg.runtime.safe_after_overruns,
             stats_interval_ns=stats_interval_ns,
             stats_capacity=capacity,
+            warm_up_lead_ns=round(cfg.runtime.warm_up_us * 1e3),
         )
 
 
@@ -61,6 +63,7 @@ def make_executor(cfg: CpsConfig, clock: Clock | None = None) -> CyclicExecutor:
         settings.safe_after_overruns,
         CycleStats(settings.stats_capacity),
         settings.stats_interval_ns,
+        warm_up_lead_ns=settings.warm_up_lead_ns,
     )
 
 
