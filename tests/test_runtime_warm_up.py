@@ -63,13 +63,13 @@ def test_the_warm_up_runs_the_lead_before_every_deadline_but_the_first() -> None
 
 
 def test_a_wake_up_with_less_than_half_the_lead_left_skips_the_warm_up() -> None:
-    """A warm-up wake 200 us late (100 us left of a 300 us lead) skips; the cycle runs."""
+    """A doze that returns 200 us late (100 us left of a 300 us lead) skips; the cycle runs."""
     clock = SimulatedClock()
     executor = executor_on(clock)
     rehearsed: list[int] = []
     ran: list[int] = []
-    # Wake-ups alternate: warm-up then deadline from slot 1 on. The 0th wake-up is slot 0's
-    # deadline, so wake-up 2k - 1 is slot k's warm-up: stall those of slots 4 and 8.
+    # Wake-ups alternate, doze then deadline, from slot 1 on. The 0th wake-up is slot 0's
+    # deadline, so wake-up 2k - 1 is slot k's doze: stall those of slots 4 and 8.
     for wake_up in range(24):
         clock.inject_stall_ns(200_000 if wake_up in (7, 15) else 0)
     executor.run(lambda tick: ran.append(tick.slot), lambda: False, max_cycles=12,
@@ -78,7 +78,7 @@ def test_a_wake_up_with_less_than_half_the_lead_left_skips_the_warm_up() -> None
     assert rehearsed == [slot for slot in range(1, 12) if slot not in (4, 8)]
     assert executor.counters.warm_ups_skipped == 2
     assert executor.counters.overruns == 0
-    assert clock.sleeps == 12 + 11  # one wake for each deadline and each warm-up tried
+    assert clock.sleeps == 12  # the dozes before the warm-ups are not deadline wake-ups
 
 
 def test_no_lead_or_no_callable_means_no_warm_up_and_one_wake_per_cycle() -> None:
@@ -92,28 +92,34 @@ def test_no_lead_or_no_callable_means_no_warm_up_and_one_wake_per_cycle() -> Non
     assert clock.sleeps == 10
 
 
-def test_the_service_warm_up_starts_no_part_too_close_to_the_deadline() -> None:
-    """A warm-up entered 10 us before the deadline rehearses the decode only: the guard stops
-    it before the core step, so a late wake-up cannot delay the cycle by a whole step."""
+def test_the_service_warm_up_leaves_out_a_core_step_that_would_not_fit() -> None:
+    """The rehearsed step is skipped when the time left is below its recent peak duration plus
+    the guard, so a warm-up cannot push the cycle's start past the deadline by a whole step."""
     cfg = load_config(CONFIG, ["runtime.warm_up_us=150"])
     clock = SimulatedClock()
     service = build_service(cfg, clock=clock, bus=ScriptedBus(clock, []), environ={})
     steps: list[int] = []
-    real_step = service.controller.step
+    real = service.controller
 
-    class CountingController:
+    class SlowController:  # the real core, 50 us of simulated time per step
         def initial_state(self) -> object:
-            return service.controller.initial_state()
+            return real.initial_state()
 
         def step(self, state: object, inputs: object) -> object:
-            steps.append(1)
-            return real_step(state, inputs)  # type: ignore[arg-type]
+            steps.append(clock.now_ns())
+            clock.advance_ns(50_000)
+            return real.step(state, inputs)  # type: ignore[arg-type]
 
-    service.controller = CountingController()  # type: ignore[assignment]
-    service._warm_up(5, clock.now_ns() + WARM_UP_GUARD_NS - 10_000)
+    service.controller = SlowController()  # type: ignore[assignment]
+    service._warm_up(5, clock.now_ns() + WARM_UP_GUARD_NS - 10_000)  # not even the guard left
     assert steps == []
-    service._warm_up(5, clock.now_ns() + WARM_UP_GUARD_NS + 10_000)
-    assert steps == [1]
+    service._warm_up(5, clock.now_ns() + 150_000)  # room: the step runs, its 50 us are noted
+    assert len(steps) == 1
+    service._warm_up(6, clock.now_ns() + WARM_UP_GUARD_NS + 30_000)  # 50 us do not fit in 30
+    assert len(steps) == 1
+    service._warm_up(7, clock.now_ns() + WARM_UP_GUARD_NS + 60_000)
+    assert len(steps) == 2
+    assert service.counters.warm_up_steps_left_out == 2
     assert service.counters.warm_up_errors == 0
 
 

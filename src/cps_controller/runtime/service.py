@@ -96,7 +96,7 @@ BusOpener = Callable[[], BusLike]
 """Opens the configured bus; raises (``BusError`` or anything) if it cannot."""
 
 WARM_UP_GUARD_NS = 20_000
-"""The warm-up starts no further part (core step, encode) closer than this to the deadline, ns."""
+"""Time the warm-up leaves free before the deadline after its last part, ns."""
 
 SAFE_OUTPUTS = Outputs(state=ControlState.SAFE)
 """All four currents 0 mA: every seat valve closed, the load held."""
@@ -115,6 +115,7 @@ class ServiceCounters:
     drain_limit_hits: int = 0
     cycle_errors: int = 0
     warm_up_errors: int = 0
+    warm_up_steps_left_out: int = 0  # warm-ups whose core step would not have fitted
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,6 +237,7 @@ class ControllerService(Generic[StateT]):
         self._last_bus_error = ""
         self._last_cycle_error = ""
         self._shutdown_result: bool | None = None
+        self._warm_step_ns = 0  # recent peak of the rehearsed core step's duration, ns
         executor.on_interval = self._on_interval
 
     # --- life cycle -----------------------------------------------------------------------
@@ -368,20 +370,29 @@ class ControllerService(Generic[StateT]):
     def _warm_up(self, slot: int, deadline_ns: int) -> None:
         """The executor's warm-up before a deadline: decode, step and encode rehearsed on the
         latest data, results thrown away. Changes nothing the cycle sees: the port's values,
-        counters and flags, the core's state, the alive counters. Stops between parts once the
-        deadline is less than ``WARM_UP_GUARD_NS`` away (the cycle must start on time). Never
-        raises."""
+        counters and flags, the core's state, the alive counters. Never raises.
+
+        The cycle must still start on time: the core step is rehearsed only if it fits before
+        the deadline, judged by its recent rehearsal times (a peak that decays by 1/64 per
+        warm-up) plus ``WARM_UP_GUARD_NS``; encode only with the guard left."""
         if self.bus is None:
             return
         clock = self.clock
-        last_start_ns = deadline_ns - WARM_UP_GUARD_NS
         try:
             time_s = self._time_s(deadline_ns)
             inputs = self.input_port.rehearse(slot, time_s)
-            if clock.now_ns() >= last_start_ns:
+            step_start_ns = clock.now_ns()
+            estimate_ns = self._warm_step_ns
+            if deadline_ns - step_start_ns < estimate_ns + WARM_UP_GUARD_NS:
+                self._warm_step_ns = estimate_ns - (estimate_ns >> 6)  # let a stale peak fade
+                self.counters.warm_up_steps_left_out += 1
                 return
             result = self.controller.step(self.state, inputs)  # pure: the result is dropped
-            if clock.now_ns() >= last_start_ns:
+            step_end_ns = clock.now_ns()
+            step_ns = step_end_ns - step_start_ns
+            decayed_ns = estimate_ns - (estimate_ns >> 6)
+            self._warm_step_ns = step_ns if step_ns > decayed_ns else decayed_ns
+            if deadline_ns - step_end_ns < WARM_UP_GUARD_NS:
                 return
             self.output_port.rehearse(result.outputs, self.executor.counters.overruns, time_s)
         except Exception:  # the real cycle meets (and logs) the same fault; count it here
