@@ -63,13 +63,13 @@ def test_the_warm_up_runs_the_lead_before_every_deadline_but_the_first() -> None
 
 
 def test_a_wake_up_with_less_than_half_the_lead_left_skips_the_warm_up() -> None:
-    """A doze that returns 200 us late (100 us left of a 300 us lead) skips; the cycle runs."""
+    """A warm-up wake 200 us late (100 us left of a 300 us lead) skips; the cycle runs."""
     clock = SimulatedClock()
     executor = executor_on(clock)
     rehearsed: list[int] = []
     ran: list[int] = []
-    # Wake-ups alternate, doze then deadline, from slot 1 on. The 0th wake-up is slot 0's
-    # deadline, so wake-up 2k - 1 is slot k's doze: stall those of slots 4 and 8.
+    # Wake-ups alternate, warm-up then deadline, from slot 1 on. The 0th wake-up is slot 0's
+    # deadline, so wake-up 2k - 1 is slot k's warm-up: stall those of slots 4 and 8.
     for wake_up in range(24):
         clock.inject_stall_ns(200_000 if wake_up in (7, 15) else 0)
     executor.run(lambda tick: ran.append(tick.slot), lambda: False, max_cycles=12,
@@ -78,7 +78,7 @@ def test_a_wake_up_with_less_than_half_the_lead_left_skips_the_warm_up() -> None
     assert rehearsed == [slot for slot in range(1, 12) if slot not in (4, 8)]
     assert executor.counters.warm_ups_skipped == 2
     assert executor.counters.overruns == 0
-    assert clock.sleeps == 12  # the dozes before the warm-ups are not deadline wake-ups
+    assert clock.sleeps == 12 + 11  # one wake-up per deadline and one per warm-up tried
 
 
 def test_no_lead_or_no_callable_means_no_warm_up_and_one_wake_per_cycle() -> None:

@@ -26,11 +26,6 @@ class Clock(Protocol):
     def cpu_ns(self) -> int:
         """CPU time the calling thread has used, ns (compute minus what was taken from it)."""
         ...
-
-    def doze_until_ns(self, wake_ns: int) -> None:
-        """Sleep, never spin, until about ``wake_ns`` (returns late by the wake-up latency)."""
-        ...
-
 class MonotonicClock:
     """The host's monotonic clock, sleeping then spinning to each deadline.
 
@@ -63,12 +58,6 @@ class MonotonicClock:
             time.sleep(remaining_ns * 1e-9)
         while monotonic_ns() < deadline_ns:
             pass
-
-    def doze_until_ns(self, wake_ns: int) -> None:
-        remaining_ns = wake_ns - time.monotonic_ns()
-        if remaining_ns > 0:
-            time.sleep(remaining_ns * 1e-9)
-
 class SimulatedClock:
     """A clock that only moves when told to: for tests and lockstep runs, never sleeps.
 
@@ -101,12 +90,6 @@ class SimulatedClock:
         self.sleeps += 1
         stall_ns = self._stalls_ns.popleft() if self._stalls_ns else 0
         self._now_ns = max(self._now_ns, deadline_ns) + self.wake_latency_ns + stall_ns
-
-    def doze_until_ns(self, wake_ns: int) -> None:
-        """As :meth:`sleep_until_ns` (wake latency and injected stalls apply), without counting
-        a sleep: a doze before a deadline is not the deadline's wake-up."""
-        stall_ns = self._stalls_ns.popleft() if self._stalls_ns else 0
-        self._now_ns = max(self._now_ns, wake_ns) + self.wake_latency_ns + stall_ns
 
     def advance_ns(self, duration_ns: int) -> None:
         """Let ``duration_ns`` (>= 0) of simulated time pass, as compute or I/O would."""

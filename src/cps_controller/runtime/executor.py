@@ -9,20 +9,18 @@ the past are skipped (counted as missed), never caught up in a burst and never a
 drift. ``safe_after_overruns`` consecutive overruns raise :attr:`FaultFlag.RUNTIME_FAULT` in the
 tick's ``external_faults`` (the core goes SAFE); as many consecutive on-time cycles clear it.
 
-Warm-up (optional, ``warm_up_lead_ns`` > 0 and a ``warm_up`` callable): the clock dozes (sleeps
-without spinning) until ``warm_up_lead_ns`` before the deadline, the warm-up runs once, and the
-clock then sleeps and spins to the deadline as usual. With the lead no longer than the clock's
-spin margin, the warm-up runs inside the time the loop would spin anyway and costs no extra CPU.
-The service's warm-up rehearses the cycle's pure parts (decode, core step, encode) on the
-latest data and throws the results away, so the cycle that starts at the deadline finds much of
-its code and data in the CPU caches: after 1.4 ms of sleep on a shared host they are cold, and
-the cycle runs several times slower than back to back (BENCHMARKS.md). The warm-up is skipped
-when the doze returns too late (less than half the lead left) and is given the deadline so it
-can stop early; its wall time is recorded per cycle (the ``warm_up`` channel), apart from
-compute.
-
-The executor raises nothing once :meth:`CyclicExecutor.run` is running, except what the body
-raises: the body (the controller service) is responsible for turning its faults into flags.
+Warm-up (optional, ``warm_up_lead_ns`` > 0 and a ``warm_up`` callable): the clock wakes
+``warm_up_lead_ns`` before the deadline the way it wakes for a deadline (sleep, then spin), the
+warm-up runs once, and the clock spins on to the deadline. The service's warm-up rehearses the
+cycle's pure parts (decode, core step, encode) on the latest data and throws the results away,
+so the cycle that starts at the deadline finds much of its code and data in the CPU caches:
+after 1.4 ms of sleep on a shared host they are cold, and the cycle runs several times slower
+than back to back (BENCHMARKS.md). The wake-up spins because a plain sleep comes back too late
+too often: with a receiving thread in the process (python-can-remote), the GIL hand-over alone
+takes longer than the lead. So the loop spins up to the lead longer per period. The warm-up is
+skipped when the wake-up comes too late (less than half the lead left) and is given the
+deadline so it can leave out what would not fit; its wall time is recorded per cycle (the
+``warm_up`` channel), apart from compute.
 """
 
 from __future__ import annotations
@@ -164,7 +162,7 @@ class CyclicExecutor:
             deadline_ns = origin_ns + slot * period_ns
             warm_up_ns = 0
             if warm_up is not None and lead_ns and slot:
-                clock.doze_until_ns(deadline_ns - lead_ns)
+                clock.sleep_until_ns(deadline_ns - lead_ns)
                 warm_start_ns = clock.now_ns()
                 if deadline_ns - warm_start_ns >= min_left_ns:
                     warm_up(slot, deadline_ns)
