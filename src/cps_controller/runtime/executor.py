@@ -21,6 +21,10 @@ takes longer than the lead. So the loop spins up to the lead longer per period. 
 skipped when the wake-up comes too late (less than half the lead left) and is given the
 deadline so it can leave out what would not fit; its wall time is recorded per cycle (the
 ``warm_up`` channel), apart from compute.
+
+The executor raises nothing once :meth:`CyclicExecutor.run` is running, except what the body
+or the warm-up raises: the controller service, which provides both, turns its faults into flags
+and counters.
 """
 
 from __future__ import annotations
