@@ -249,7 +249,7 @@ class FrameReceiver:
         self._id_state = codec.id_state
         self._last_counter = 0
         self._last_time_s: float | None = None
-        self._last_word = -1  # payload of the last frame that passed DLC/CRC/counter, -1 = none
+        self._last_frame: can.Message | None = None  # the last frame that passed every check
         self._has_big = any(not b.signal.little_endian for b in roles)
         self._bindings = tuple(roles)
         pairs = [(b.role, b.signal) for b in roles]
@@ -275,8 +275,8 @@ class FrameReceiver:
         """Forget the counter history: the next frame resynchronises."""
         self._last_time_s = None
 
-    def _check(self, msg: can.Message, time_s: float) -> int | Rejected:
-        """DLC, CRC and alive-counter checks; the payload as a little-endian int if they pass."""
+    def _verify(self, msg: can.Message) -> int | Rejected:
+        """DLC and CRC checks (no state): the payload as a little-endian int if they pass."""
         data = msg.data
         if msg.dlc != self._length:
             return Rejected(
@@ -292,13 +292,20 @@ class FrameReceiver:
             word = int.from_bytes(data, "little")
         except TypeError:
             return Rejected(RejectReason.DECODE_ERROR, f"{self.codec.name}: no payload")
+        if self._check_e2e and word & 0xFF != e2e.e2e_crc_of_word(self._id_state, word):
+            return Rejected(
+                RejectReason.BAD_CRC,
+                f"{self.codec.name}: CRC 0x{word & 0xFF:02X}, expected "
+                f"0x{e2e.e2e_crc_of_word(self._id_state, word):02X}",
+            )
+        return word
+
+    def _check(self, msg: can.Message, time_s: float) -> int | Rejected:
+        """DLC, CRC and alive-counter checks; the payload as a little-endian int if they pass."""
+        word = self._verify(msg)
+        if type(word) is not int:
+            return word
         if self._check_e2e:
-            if word & 0xFF != e2e.e2e_crc_of_word(self._id_state, word):
-                return Rejected(
-                    RejectReason.BAD_CRC,
-                    f"{self.codec.name}: CRC 0x{word & 0xFF:02X}, expected "
-                    f"0x{e2e.e2e_crc_of_word(self._id_state, word):02X}",
-                )
             counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
             last_time_s = self._last_time_s
             previous = self._last_counter
@@ -317,7 +324,7 @@ class FrameReceiver:
                         f"{self.codec.name}: alive counter {previous} -> {counter} "
                         f"(+{step} > {self.max_counter_jump})",
                     )
-        self._last_word = word
+        self._last_frame = msg
         return word
 
     def _big(self, word: int) -> int:
@@ -360,17 +367,19 @@ class FrameReceiver:
         return word
 
     def rehearse(self) -> int:
-        """Run the CRC and the decoding of the last accepted payload again, changing nothing.
+        """Check (DLC, CRC) and decode the last accepted frame again, changing nothing.
 
         The live loop calls this shortly before a deadline so that the code and tables the
         next frame needs are in the CPU caches (``runtime.warm_up_us``). No counter, no alive
         counter and no stored value changes. Returns the number of values decoded (0 if no
         frame has passed yet, or the payload decodes out of range).
         """
-        word = self._last_word
-        if word < 0:
+        frame = self._last_frame
+        if frame is None:
             return 0
-        e2e.e2e_crc_of_word(self._id_state, word)
+        word = self._verify(frame)
+        if type(word) is not int:
+            return 0
         values = self._decode_tuple(word, self._big(word) if self._has_big else 0)
         if type(values) is int:
             return 0
