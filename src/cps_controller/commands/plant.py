@@ -149,7 +149,9 @@ class LivePlant:
         for msg in frames:
             node.on_frame(msg, feed_s)
             if msg.arbitration_id == self._currents_id:
-                self.last_currents_at_s = now_s
+                # The time the drivers got it (their time-out counts from there), not the
+                # wall time of this drain: after a plant stall the two differ by the stall.
+                self.last_currents_at_s = feed_s
                 self.last_command_ma = node.currents_at(feed_s)
                 self.last_command_position_m = self.machine.plant.position_m
             elif msg.arbitration_id == self._status_id:
