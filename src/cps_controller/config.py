@@ -448,8 +448,8 @@ class RuntimeConfig(_Model):
 
     spin_margin_us: float = Field(default=200.0, ge=0, le=100_000)
     # Rehearse decode, step and encode this long before each deadline, so that the cycle
-    # finds its code and data in the CPU caches (runtime/executor.py); 0 = off, < one period.
-    # The loop then spins up to this much longer per period (runtime/executor.py).
+    # finds its code and data in the CPU caches; 0 = off, < one period. The loop then spins up
+    # to this much longer per period (runtime/executor.py).
     warm_up_us: float = Field(default=150.0, ge=0, le=100_000)
     late_tolerance_us: float = Field(default=500.0, ge=0, le=1_000_000)
     safe_after_overruns: int = Field(default=10, ge=1, le=1_000_000, description="consecutive")

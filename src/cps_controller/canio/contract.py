@@ -180,18 +180,8 @@ class FrameSender:
 
         Same payload as ``frame(dict(zip(roles, values)))``; a hot path's way to send.
         """
-        try:
-            word: int = self._encode_positional(*values)
-        except (TypeError, ValueError, OverflowError):
-            word = self._encode(self._sanitised(dict(zip(self.roles, values, strict=False))))
         counter = self._counter = (self._counter + 1) & e2e.COUNTER_MASK
-        if self._e2e:
-            word |= counter << e2e.COUNTER_SHIFT
-            word |= e2e.e2e_crc_of_word(self._id_state, word)
-        # Positional arguments of can.Message: timestamp, arbitration_id, is_extended_id,
-        # is_remote_frame, is_error_frame, channel, dlc, data (check stays False).
-        return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
-                     self._length, word.to_bytes(self._length, "little"))
+        return self._frame_with(counter, timestamp_s, values)
 
     def rehearse_of(self, timestamp_s: float, *values: float) -> can.Message:
         """As :meth:`frame_of` with the next counter, but the alive counter does not advance.
@@ -200,13 +190,19 @@ class FrameSender:
         runs, the frame is thrown away and the next real frame carries the counter it would
         have carried anyway.
         """
+        return self._frame_with((self._counter + 1) & e2e.COUNTER_MASK, timestamp_s, values)
+
+    def _frame_with(self, counter: int, timestamp_s: float,
+                    values: tuple[float, ...]) -> can.Message:
         try:
             word: int = self._encode_positional(*values)
         except (TypeError, ValueError, OverflowError):
             word = self._encode(self._sanitised(dict(zip(self.roles, values, strict=False))))
         if self._e2e:
-            word |= ((self._counter + 1) & e2e.COUNTER_MASK) << e2e.COUNTER_SHIFT
+            word |= counter << e2e.COUNTER_SHIFT
             word |= e2e.e2e_crc_of_word(self._id_state, word)
+        # Positional arguments of can.Message: timestamp, arbitration_id, is_extended_id,
+        # is_remote_frame, is_error_frame, channel, dlc, data (check stays False).
         return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
                      self._length, word.to_bytes(self._length, "little"))
 

@@ -168,7 +168,7 @@ class InputPort:
         return inputs
 
     def rehearse(self, cycle: int, time_s: float) -> Inputs:
-        """Check and decode every group's last accepted payload again and assemble the inputs
+        """Check and decode every group's last accepted frame again and assemble the inputs
         at ``time_s``, changing nothing: no counter, no flag, no stored value.
 
         The live loop's warm-up before a deadline (``runtime.warm_up_us``): the next cycle's

@@ -26,6 +26,8 @@ class Clock(Protocol):
     def cpu_ns(self) -> int:
         """CPU time the calling thread has used, ns (compute minus what was taken from it)."""
         ...
+
+
 class MonotonicClock:
     """The host's monotonic clock, sleeping then spinning to each deadline.
 
@@ -58,6 +60,8 @@ class MonotonicClock:
             time.sleep(remaining_ns * 1e-9)
         while monotonic_ns() < deadline_ns:
             pass
+
+
 class SimulatedClock:
     """A clock that only moves when told to: for tests and lockstep runs, never sleeps.
 
