@@ -9,8 +9,11 @@ Runs, at the same time and for the same number of 1.5 ms periods (default 60 s):
 3. ``cyclictest`` (Debian rt-tests) at the same period and SCHED_FIFO priority, if installed.
 
 Lateness is wake-up minus deadline. Missed deadlines are wake-ups later than one period
-(comparable with cyclictest's latency > interval). Prints one JSON document (and writes it
-with ``--out``). Usage::
+(comparable with cyclictest's latency > interval). Two figures say how much of the tail the
+host caused: ``host.cpu_shares_during_run`` (per CPU, from /proc/stat: idle, irq, softirq and
+the hypervisor's steal) and, with ``--source recorded``, ``compute_by_frames_drained`` (the
+compute of cycles that drained a normal number of frames, apart from the cycles that drained a
+backlog after a stall). Prints one JSON document (and writes it with ``--out``). Usage::
 
     .venv/bin/python tools/bench_timing.py [--duration 60] [--scenario bucket_stick]
 
@@ -46,6 +49,9 @@ BENCH_SET = [
     "timeouts.chamber_pressures_ms=1000", "timeouts.joystick_ms=1000",
     "runtime.safe_after_overruns=1000", "faults.plausibility_checks=false",
 ]
+#: A cycle's frames when nothing is late: chamber and position every cycle, joystick and
+#: supply every 10 ms (one cycle may catch both); more means a backlog after a stall.
+NORMAL_FRAMES_PER_CYCLE = 4
 HISTOGRAM_US = 200_000  # cyclictest buckets (1 us each) up to 200 ms: VM stalls fit
 
 
@@ -102,12 +108,17 @@ class RecordedStream:
     transport: no WebSocket, no other process competing for the GIL or the CPU.
     """
 
-    def __init__(self, frames: list[Any]) -> None:
+    def __init__(self, frames: list[Any], drain_cap: int) -> None:
         self._due_ns = [round(f.timestamp * 1e9) for f in frames]
         self._frames = frames
         self._next = 0
         self._origin_ns: int | None = None
         self.sent = 0
+        # Frames handed out per drain (one drain per cycle): recv until None or the cap, as
+        # the service's drain does. A cycle after a stall drains the backlog.
+        self.drained: list[int] = []
+        self._drain_cap = drain_cap
+        self._in_drain = 0
 
     def recv(self, timeout: float | None = None) -> Any:
         now = time.monotonic_ns()
@@ -116,7 +127,13 @@ class RecordedStream:
         i = self._next
         if i < len(self._frames) and self._due_ns[i] <= now - self._origin_ns:
             self._next = i + 1
+            self._in_drain += 1
+            if self._in_drain == self._drain_cap:
+                self.drained.append(self._in_drain)
+                self._in_drain = 0
             return self._frames[i]
+        self.drained.append(self._in_drain)
+        self._in_drain = 0
         return None
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
@@ -154,12 +171,13 @@ def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: 
     from cps_controller.commands.run import dump_timing
     from cps_controller.config import load_config
     from cps_controller.runtime.rtsetup import RealtimeSession
+    from cps_controller.runtime.service import ServiceTiming
     from cps_controller.runtime.wiring import build_service
 
     cfg = load_config(config, [f"runtime.stats_interval_s={cycles * 0.0015 * 2 + 10}",
                                *BENCH_SET, *extra_set])
     with can.BLFReader(stream_path) as reader:
-        stream = RecordedStream(list(reader))
+        stream = RecordedStream(list(reader), ServiceTiming().max_frames_per_cycle)
     service = build_service(cfg, bus=stream)
     session = RealtimeSession(cfg.runtime)
     outcomes = [o.as_fields() for o in session.apply()]
@@ -169,8 +187,59 @@ def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: 
     finally:
         session.release()
     dump_timing(dump, service.executor.stats)
+    np.save(frames_dump_path(dump), np.array(stream.drained, dtype=np.int64))
     print(json.dumps({"rt_setup": outcomes, "frames_fed": stream._next, "sent": stream.sent}))
     return 0
+
+
+def cpu_times() -> dict[str, list[int]]:
+    """Per-CPU times from /proc/stat (USER_HZ ticks), empty where there is none."""
+    try:
+        lines = Path("/proc/stat").read_text().splitlines()
+    except OSError:
+        return {}
+    return {fields[0]: [int(v) for v in fields[1:9]] for fields in map(str.split, lines)
+            if fields and re.fullmatch(r"cpu\d+", fields[0])}
+
+
+def cpu_share_delta(before: dict[str, list[int]], after: dict[str, list[int]]) -> dict[str, Any]:
+    """What each CPU did during the run, as shares of its time: the guest's idle, irq and
+    softirq, and the hypervisor's steal (time this vCPU wanted to run and the host ran
+    something else). Coarse (tick-sampled), but measured over the same run."""
+    shares: dict[str, Any] = {}
+    for cpu, end in after.items():
+        start = before.get(cpu)
+        if start is None:
+            continue
+        delta = [b - a for a, b in zip(start, end, strict=True)]
+        total = sum(delta) or 1
+        shares[cpu] = {name: round(delta[index] / total, 4) for index, name in
+                       ((3, "idle"), (5, "irq"), (6, "softirq"), (7, "steal"))}
+    return shares
+
+
+def frames_dump_path(dump: Path) -> Path:
+    return dump.with_name(dump.stem + "_frames.npy")
+
+
+def compute_by_frames(compute_ns: npt.NDArray[np.int64],
+                      drained: npt.NDArray[np.int64]) -> dict[str, Any]:
+    """Compute time of the cycles that drained a normal number of frames, apart from those
+    that drained a backlog (the cycle after a stall feeds every frame that arrived in it)."""
+    from cps_controller.runtime.stats import summarise_ns
+
+    if drained.size != compute_ns.size:
+        return {"error": f"{drained.size} drains for {compute_ns.size} cycles: not aligned"}
+    normal = drained <= NORMAL_FRAMES_PER_CYCLE
+    result: dict[str, Any] = {"normal_max_frames": NORMAL_FRAMES_PER_CYCLE,
+                              "frames_median": float(np.median(drained)),
+                              "frames_max": int(drained.max(initial=0))}
+    for label, mask in (("normal", normal), ("backlog", ~normal)):
+        part: dict[str, Any] = {"cycles": int(np.count_nonzero(mask))}
+        if part["cycles"]:
+            part.update(summarise_ns(compute_ns[mask], QUANTILES))
+        result[label] = part
+    return result
 
 
 def parse_cyclictest(text: str) -> dict[str, Any]:
@@ -253,8 +322,8 @@ def phase_summary(samples: npt.NDArray[np.int64]) -> dict[str, Any]:
     per period (the warm-up before the deadline and the cycle after it), spinning left out."""
     from cps_controller.runtime.stats import CHANNELS, summarise_ns
 
-    summary = {name: summarise_ns(samples[index], QUANTILES)
-               for index, name in enumerate(CHANNELS) if name != "lateness"}
+    summary: dict[str, Any] = {name: summarise_ns(samples[index], QUANTILES)
+                               for index, name in enumerate(CHANNELS) if name != "lateness"}
     work = samples[CHANNELS.index("warm_up")] + samples[CHANNELS.index("compute")]
     summary["warm_up_plus_compute"] = summarise_ns(work, QUANTILES)
     summary["warm_ups_run"] = int(np.count_nonzero(samples[CHANNELS.index("warm_up")]))
@@ -279,6 +348,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
             ("hub", "plant", "controller", "empty", "cyclictest")}
     processes: list[subprocess.Popen[Any]] = []
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    times_before: dict[str, list[int]] = {}
     try:
         if args.source == "recorded":
             record_stream(args.scenario, cycles, work / "stream.blf")
@@ -291,6 +361,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
             processes.append(controller)
         else:
             controller = start_remote(args, cycles, config, work, logs, env, processes, url, port)
+        times_before = cpu_times()  # the loops' run, not the recording of the stream
         empty = subprocess.Popen(
             [sys.executable, __file__, "--empty-loop", "--config", str(config),
              "--cycles", str(cycles), "--dump", str(work / "empty.npy")],
@@ -309,6 +380,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
         empty.wait(args.duration * 3 + 60)
         cyclic_text = cyclictest.communicate(timeout=args.duration * 3 + 60)[0] if cyclictest \
             else ""
+        cpu_shares = cpu_share_delta(times_before, cpu_times())
     finally:
         for process in reversed(processes):
             stop(process)
@@ -319,7 +391,7 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
     result: dict[str, Any] = {
         "command": " ".join(["tools/bench_timing.py", *sys.argv[1:]]),
         "host": {"cpus": os.cpu_count(), "kernel": os.uname().release,
-                 "load_average": os.getloadavg()},
+                 "load_average": os.getloadavg(), "cpu_shares_during_run": cpu_shares},
         "period_us": period_ns / 1e3,
         "duration_s": args.duration,
         "scenario": args.scenario,
@@ -348,6 +420,12 @@ def benchmark(args: argparse.Namespace) -> dict[str, Any]:
         ratios["missed_controller_minus_cyclictest"] = (
             c["missed_deadlines"] - result["cyclictest"]["lateness_us"]["missed_deadlines"])
     result["ratios"] = ratios
+    frames_dump = frames_dump_path(work / "controller.npy")
+    if frames_dump.exists():
+        from cps_controller.runtime.stats import CHANNELS
+
+        result["controller"]["compute_by_frames_drained"] = compute_by_frames(
+            ctrl[CHANNELS.index("compute")], np.load(frames_dump))
     plant_report = work / "plant.json"
     if plant_report.exists():
         report = json.loads(plant_report.read_text())

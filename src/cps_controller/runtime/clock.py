@@ -50,7 +50,8 @@ class MonotonicClock:
 
     def cpu_ns(self) -> int:
         # CLOCK_THREAD_CPUTIME_ID: on a VM with steal accounting, time the hypervisor took the
-        # vCPU away, and time other threads ran, is not counted.
+        # vCPU away, and time other threads ran, is not counted. Interrupts that hit the thread
+        # are, unless the kernel has CONFIG_IRQ_TIME_ACCOUNTING (this VM's kernel has not).
         return time.thread_time_ns()
 
     def sleep_until_ns(self, deadline_ns: int) -> None:
