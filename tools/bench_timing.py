@@ -108,16 +108,29 @@ class RecordedStream:
     transport: no WebSocket, no other process competing for the GIL or the CPU.
     """
 
-    def __init__(self, frames: list[Any], drain_cap: int) -> None:
+    def __init__(self, frames: list[Any], drain_cap: int, cycles: int) -> None:
         self._due_ns = [round(f.timestamp * 1e9) for f in frames]
         self._frames = frames
         self._next = 0
         self._origin_ns: int | None = None
         self.sent = 0
         # Frames handed out per drain (one drain per cycle): recv until None or the cap, as
-        # the service's drain does. A cycle after a stall drains the backlog.
-        self.drained: list[int] = []
+        # the service's drain does. A cycle after a stall drains the backlog. Preallocated,
+        # so that no list grows inside the measured drain.
+        self._drained = [0] * (cycles + 1)
+        self._drains = 0
         self._drain_cap = drain_cap
+        self._in_drain = 0
+
+    @property
+    def drained(self) -> list[int]:
+        """Frames per drain so far, one entry per cycle."""
+        return self._drained[:self._drains]
+
+    def _end_drain(self) -> None:
+        if self._drains < len(self._drained):
+            self._drained[self._drains] = self._in_drain
+            self._drains += 1
         self._in_drain = 0
 
     def recv(self, timeout: float | None = None) -> Any:
@@ -129,11 +142,9 @@ class RecordedStream:
             self._next = i + 1
             self._in_drain += 1
             if self._in_drain == self._drain_cap:
-                self.drained.append(self._in_drain)
-                self._in_drain = 0
+                self._end_drain()
             return self._frames[i]
-        self.drained.append(self._in_drain)
-        self._in_drain = 0
+        self._end_drain()
         return None
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
@@ -177,7 +188,7 @@ def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: 
     cfg = load_config(config, [f"runtime.stats_interval_s={cycles * 0.0015 * 2 + 10}",
                                *BENCH_SET, *extra_set])
     with can.BLFReader(stream_path) as reader:
-        stream = RecordedStream(list(reader), ServiceTiming().max_frames_per_cycle)
+        stream = RecordedStream(list(reader), ServiceTiming().max_frames_per_cycle, cycles)
     service = build_service(cfg, bus=stream)
     session = RealtimeSession(cfg.runtime)
     outcomes = [o.as_fields() for o in session.apply()]
