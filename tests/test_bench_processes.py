@@ -231,7 +231,9 @@ def test_sigkill_of_the_controller_mid_motion_closes_the_valves_and_the_load_hol
     killed_at_s = report["last_currents_at_s"]
     assert killed_at_s is not None and LOAD_HELD_FROM_S < killed_at_s < END_S - 0.5, report[
         "states"]
-    assert abs(velocity_before(report, killed_at_s)) > 0.05  # it was moving
+    # It was moving: commanded 200 mm/s; a stall of the plant process on this VM can leave the
+    # last sample before the kill at 40 mm/s, still 40x the creep of a held load (< 1 mm/s).
+    assert abs(velocity_before(report, killed_at_s)) > 0.02
     timeout_at_s = report["driver_timeout_at_s"]
     assert timeout_at_s is not None and timeout_at_s - killed_at_s >= 0.019
     assert report["driver_currents_ma"] == [0.0, 0.0, 0.0, 0.0]
