@@ -171,11 +171,34 @@ def dedup(states: list[str]) -> list[str]:
     return out
 
 
-def velocity_before(report: dict[str, Any], time_s: float) -> float:
+# "It was moving when stopped": the peak speed over this window before the stop must reach
+# half the commanded 200 mm/s. A window, not the last sample: a VM stall of all processes just
+# before the stop (25-100 ms seen, up to 20 such driver time-outs in one 7 s run) lets the
+# plant's drivers time out and the piston stop for a moment, which says nothing about the
+# controller's stop. A held load creeps < 1 mm/s, so 100 mm/s cannot come from a held load.
+MOVING_WINDOW_S = 0.25
+MOVING_SPEED_M_S = 0.1
+
+
+def peak_speed_before(report: dict[str, Any], time_s: float,
+                      window_s: float = MOVING_WINDOW_S) -> float:
+    """The largest |velocity| (m/s) the plant sampled in [time_s - window_s, time_s]."""
     columns = report["sample_columns"]
     t_col, v_col = columns.index("t_s"), columns.index("velocity_m_s")
-    before = [row[v_col] for row in report["samples"] if row[t_col] <= time_s]
-    return float(before[-1])
+    speeds = [abs(row[v_col]) for row in report["samples"]
+              if time_s - window_s <= row[t_col] <= time_s]
+    assert speeds, f"no plant sample in the {window_s} s before {time_s} s"
+    return max(speeds)
+
+
+def moving_context(report: dict[str, Any], time_s: float) -> str:
+    """What an "it was moving" failure needs: the driver time-outs and the samples around."""
+    columns = report["sample_columns"]
+    t_col = columns.index("t_s")
+    rows = [row for row in report["samples"]
+            if time_s - MOVING_WINDOW_S - 0.05 <= row[t_col] <= time_s + 0.01]
+    return (f"driver time-outs {report['driver_timeouts']} (last at "
+            f"{report['driver_timeout_at_s']} s); columns {columns}; samples {rows[::5]}")
 
 
 def test_a_live_run_across_processes_matches_the_lockstep_run(
@@ -231,9 +254,8 @@ def test_sigkill_of_the_controller_mid_motion_closes_the_valves_and_the_load_hol
     killed_at_s = report["last_currents_at_s"]
     assert killed_at_s is not None and LOAD_HELD_FROM_S < killed_at_s < END_S - 0.5, report[
         "states"]
-    # It was moving: commanded 200 mm/s; a stall of the plant process on this VM can leave the
-    # last sample before the kill at 40 mm/s, still 40x the creep of a held load (< 1 mm/s).
-    assert abs(velocity_before(report, killed_at_s)) > 0.02
+    assert peak_speed_before(report, killed_at_s) > MOVING_SPEED_M_S, moving_context(
+        report, killed_at_s)
     timeout_at_s = report["driver_timeout_at_s"]
     assert timeout_at_s is not None and timeout_at_s - killed_at_s >= 0.019
     assert report["driver_currents_ma"] == [0.0, 0.0, 0.0, 0.0]
@@ -260,7 +282,8 @@ def test_sigterm_sends_zero_currents_before_the_controller_exits(
 
     stopped_at_s = report["last_currents_at_s"]
     assert LOAD_HELD_FROM_S < stopped_at_s < END_S - 0.5, report["states"]
-    assert abs(velocity_before(report, stopped_at_s - 0.01)) > 0.05  # it was moving
+    assert peak_speed_before(report, stopped_at_s) > MOVING_SPEED_M_S, moving_context(
+        report, stopped_at_s)
     assert report["last_command_ma"] == [0.0, 0.0, 0.0, 0.0]
     assert report["states"][-1][1] == "SAFE"
     moved_m = abs(report["final_position_m"] - report["position_at_closed_m"])
