@@ -17,6 +17,8 @@ import json
 import math
 import os
 import signal
+import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from types import FrameType
@@ -44,6 +46,7 @@ log = structlog.get_logger("cps_controller.plant")
 REPO_SCENARIOS = data_root() / "config" / "scenarios"
 CLOSED_OPENING = 0.01  # a poppet below 1 % opening counts as closed in the report
 MAX_CATCH_UP_STEPS = 200  # integrate at most 0.3 s of missed slots at once (a long VM stall)
+FEED_EPS_S = 1e-6  # fed before the slot it is stamped at; > the 0.24 us resolution of time.time()
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -84,8 +87,10 @@ class LivePlant:
     """The per-cycle body of the plant process; records observations for the report."""
 
     def __init__(self, machine: Machine, contract: Contract, bus: can.BusABC, wait: bool,
-                 duration_s: float, sample_every: int) -> None:
+                 duration_s: float, sample_every: int,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         self.machine = machine
+        self.wall_clock = wall_clock  # the clock of the frames' receive timestamps (s)
         self.bus = bus
         self.wait = wait
         self.duration_s = duration_s
@@ -141,28 +146,23 @@ class LivePlant:
             log.info("scenario_started", scenario=self.machine.scenario.name,
                      waited_s=round(tick.time_s, 3))
         now_s = self.scenario_time(tick.time_s)
-        # Frames drained now were sent while this process was not running (normally one
-        # period, after a stall of the plant process longer): the drivers get them at the time
-        # the machine's physics has reached, so a stall of the *simulator* does not look like a
-        # silent controller. A silent controller still leaves no frames, and the drivers time out.
-        feed_s = min(self.plant_time_s, now_s)
-        for msg in frames:
-            node.on_frame(msg, feed_s)
-            if msg.arbitration_id == self._currents_id:
-                # The time the drivers got it (their time-out counts from there), not the
-                # wall time of this drain: after a plant stall the two differ by the stall.
-                self.last_currents_at_s = feed_s
-                self.last_command_ma = node.currents_at(feed_s)
-                self.last_command_position_m = self.machine.plant.position_m
-            elif msg.arbitration_id == self._status_id:
-                self._on_status(msg, now_s)
+        # Frames drained now were sent while this process was not running: normally within one
+        # period, after a stall of the plant process over the whole stall. Each reaches the
+        # drivers at the time it reached the bus (its receive timestamp), fed in between the
+        # catch-up steps of the missed slots, so a stall of the *simulator* does not look like
+        # a silent controller to the drivers' 20 ms time-out. A silent controller (or a stall
+        # of every process at once) still leaves no frames, and the drivers time out.
+        arrivals_s = self._arrival_times(frames, now_s, min(self.plant_time_s, now_s))
+        fed = 0
         # Slots the executor skipped (a stall) still pass in the machine: integrate them.
         steps = 0
         while self.plant_time_s + 0.5 * self.period_s < now_s and steps < MAX_CATCH_UP_STEPS:
+            fed = self._feed(frames, arrivals_s, fed, self.plant_time_s)
             node.advance(self.plant_time_s)
             self.plant_time_s += self.period_s
             steps += 1
         self.plant_time_s = now_s
+        self._feed(frames, arrivals_s, fed, now_s)
         plant = self.machine.plant
         out = node.sense(now_s)
         out.extend(self.machine.operator.frames(now_s, plant.position_m))
@@ -199,6 +199,47 @@ class LivePlant:
         self.cycles += 1
         if now_s >= self.duration_s:
             self.stop_reason = "duration"
+
+    def _arrival_times(self, frames: list[can.Message], now_s: float,
+                       earliest_s: float) -> list[float]:
+        """The scenario time (s) each drained frame reached the bus, in drain order.
+
+        From the frame's receive timestamp (wall clock: python-can's virtual bus in the hub,
+        the kernel on SocketCAN), mapped onto scenario time through the wall clock read now.
+        Clamped to [earliest_s, now_s] and kept non-decreasing, so a frame without a usable
+        timestamp (0, or another clock) falls back to ``earliest_s``, the time the machine's
+        physics had reached when the drain began.
+        """
+        if not frames:
+            return []
+        offset_s = now_s - self.wall_clock()
+        times: list[float] = []
+        previous_s = earliest_s
+        for msg in frames:
+            arrival_s = min(max(msg.timestamp + offset_s, previous_s), now_s)
+            times.append(arrival_s)
+            previous_s = arrival_s
+        return times
+
+    def _feed(self, frames: list[can.Message], arrivals_s: list[float], start: int,
+              until_s: float) -> int:
+        """Give the drivers (and the status monitor) the frames from ``start`` on that reached
+        the bus by ``until_s``; returns the index of the first frame not fed."""
+        node = self.machine.node
+        index = start
+        while index < len(frames) and arrivals_s[index] <= until_s + FEED_EPS_S:
+            msg, arrival_s = frames[index], arrivals_s[index]
+            node.on_frame(msg, arrival_s)
+            if msg.arbitration_id == self._currents_id:
+                # The time the drivers got it (their time-out counts from there), not the
+                # wall time of this drain: after a plant stall the two differ by the stall.
+                self.last_currents_at_s = arrival_s
+                self.last_command_ma = node.currents_at(arrival_s)
+                self.last_command_position_m = self.machine.plant.position_m
+            elif msg.arbitration_id == self._status_id:
+                self._on_status(msg, arrival_s)
+            index += 1
+        return index
 
     def _pre_roll(self, tick: Tick) -> None:
         """While waiting: the sensors at scenario time 0 and a neutral, enabled joystick.
