@@ -146,8 +146,8 @@ class LivePlant:
             log.info("scenario_started", scenario=self.machine.scenario.name,
                      waited_s=round(tick.time_s, 3))
         now_s = self.scenario_time(tick.time_s)
-        # Frames drained now were sent while this process was not running: normally within one
-        # period, after a stall of the plant process over the whole stall. Each reaches the
+        # Frames drained now reached the bus while this process was not running: within the
+        # last period normally, over the whole stall after a stall of this process. Each reaches the
         # drivers at the time it reached the bus (its receive timestamp), fed in between the
         # catch-up steps of the missed slots, so a stall of the *simulator* does not look like
         # a silent controller to the drivers' 20 ms time-out. A silent controller (or a stall
