@@ -97,7 +97,7 @@ def test_a_plant_stall_does_not_time_out_drivers_the_controller_kept_feeding() -
     assert rig.plant.started_at_s == 0.0 and rig.timeout_cycles == 0
     last_sent_s = stall_with_commands(rig, stamped=True)
     assert rig.timeout_cycles == 0
-    assert rig.plant.driver_timeouts == 0
+    assert rig.plant.machine.node.counters.driver_timeouts == 0
     assert rig.plant.last_currents_at_s == pytest.approx(last_sent_s)
     assert rig.plant.last_command_ma == tuple(OPEN_MA.values())
 
@@ -110,7 +110,7 @@ def test_frames_without_a_usable_timestamp_are_fed_when_the_stall_began() -> Non
     rig.run_normally(20)
     stall_with_commands(rig, stamped=False)
     assert rig.timeout_cycles > 0
-    assert rig.plant.driver_timeouts == 1
+    assert rig.plant.machine.node.counters.driver_timeouts == 1
 
 
 def test_a_silent_controller_during_a_plant_stall_still_times_out_the_drivers() -> None:
@@ -123,7 +123,7 @@ def test_a_silent_controller_during_a_plant_stall_still_times_out_the_drivers() 
     rig.tick(end_s)
     missed_slots = round((STALL_S - rig.driver_timeout_s) / rig.period_s)
     assert rig.timeout_cycles >= missed_slots - 1
-    assert rig.plant.driver_timeouts == 1
+    assert rig.plant.machine.node.counters.driver_timeouts == 1
 
 
 def test_receive_timestamps_out_of_range_are_clamped_into_the_drain_window() -> None:
@@ -142,3 +142,22 @@ def test_receive_timestamps_out_of_range_are_clamped_into_the_drain_window() -> 
     # abs=1 us: a float near 1.7e9 s resolves 0.24 us.
     assert times == pytest.approx([earliest_s, earliest_s + 0.006, earliest_s + 0.006, now_s],
                                   abs=1e-6)
+
+
+def test_two_time_out_episodes_inside_one_stalled_cycle_are_both_reported() -> None:
+    """One drain after a 100 ms plant stall holds: 40 ms of controller silence, one command,
+    silence again. The drivers timed out twice, and the report's latest time-out is the one
+    after that command (the SIGKILL bench test's "timed out >= 20 ms after the last command")."""
+    rig = Rig()
+    rig.run_normally(20)
+    start_s = rig.slot * rig.period_s
+    command_s = start_s + 0.040
+    rig.command(command_s)
+    rig.tick(start_s + 0.100)
+    report = rig.plant.report()
+    assert report["driver_timeouts"] == 2
+    assert report["node_counters"]["driver_timeouts"] == 2
+    assert report["last_currents_at_s"] == pytest.approx(command_s, abs=1e-6)
+    timeout_after_s = report["driver_timeout_at_s"] - command_s
+    assert rig.driver_timeout_s <= timeout_after_s <= rig.driver_timeout_s + 2 * rig.period_s
+    assert report["position_at_timeout_m"] is not None

@@ -322,6 +322,7 @@ def test_a_repeated_currents_counter_is_rejected_by_the_valve_drivers() -> None:
     plant_rx = result.summary["plant_rx"]
     assert plant_rx["rejected_by_reason"] == {"repeated_counter": 1}
     assert plant_rx["driver_timeout_cycles"] == 0
+    assert plant_rx["driver_timeouts"] == 0
 
 
 def test_corrupted_currents_frames_let_the_drivers_close_after_their_timeout() -> None:
@@ -334,6 +335,7 @@ def test_corrupted_currents_frames_let_the_drivers_close_after_their_timeout() -
     plant_rx = result.summary["plant_rx"]
     assert plant_rx["rejected_by_reason"]["bad_crc"] == cycles(result, window_s)
     assert plant_rx["driver_timeout_cycles"] >= cycles(result, window_s - timeout_s) - 1
+    assert plant_rx["driver_timeouts"] == 1  # one episode: the drivers closed once, stayed off
 
 
 def test_a_failed_send_goes_safe_from_the_next_cycle_until_the_bus_is_reopened() -> None:

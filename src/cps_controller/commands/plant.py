@@ -110,14 +110,9 @@ class LivePlant:
         self.send_errors = 0
         self.recv_errors = 0
         self.cycles = 0
-        self.driver_timeout_at_s: float | None = None
-        self.driver_timeouts = 0
-        self._timeout_cycles_seen = 0
-        self._timed_out = False
         self._closed = False
         self.closed_at_s: float | None = None
         self.position_at_closed_m: float | None = None
-        self.position_at_timeout_m: float | None = None
         self.last_currents_at_s: float | None = None
         self.last_command_ma: tuple[float, float, float, float] | None = None
         self.last_command_position_m: float | None = None
@@ -175,16 +170,6 @@ class LivePlant:
                     log.error("plant_bus_error", operation="send", error=repr(err))
         node.advance(now_s)
         self.plant_time_s = now_s + self.period_s
-        # A time-out episode starts when the drivers' time-out cycle count grows again after
-        # a cycle without; the report keeps the last one (a VM stall can cause earlier ones).
-        timeout_cycles = node.counters.driver_timeout_cycles
-        timed_out = timeout_cycles > self._timeout_cycles_seen
-        self._timeout_cycles_seen = timeout_cycles
-        if timed_out and not self._timed_out:
-            self.driver_timeouts += 1
-            self.driver_timeout_at_s = now_s
-            self.position_at_timeout_m = plant.position_m
-        self._timed_out = timed_out
         # Valves closed: no driver current and every poppet below 1 % opening (they close
         # with the valve's response time after the current goes).
         closed = not any(node.driver_currents_ma) and max(plant.openings()) < CLOSED_OPENING
@@ -281,11 +266,11 @@ class LivePlant:
             "cycles": self.cycles,
             "final_position_m": plant.position_m,
             "final_velocity_m_s": plant.velocity_m_s,
-            "driver_timeout_at_s": self.driver_timeout_at_s,
-            "driver_timeouts": self.driver_timeouts,
+            "driver_timeout_at_s": node.last_timeout_at_s,
+            "driver_timeouts": node.counters.driver_timeouts,
             "valves_closed_at_s": self.closed_at_s,
             "position_at_closed_m": self.position_at_closed_m,
-            "position_at_timeout_m": self.position_at_timeout_m,
+            "position_at_timeout_m": node.position_at_last_timeout_m,
             "last_currents_at_s": self.last_currents_at_s,
             "last_command_ma": None if self.last_command_ma is None else list(
                 self.last_command_ma),

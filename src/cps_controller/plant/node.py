@@ -37,13 +37,18 @@ _OFF: Currents = (0.0, 0.0, 0.0, 0.0)
 
 @dataclass(slots=True)
 class NodeCounters:
-    """What the node's drivers saw: accepted/rejected current frames, timed-out cycles."""
+    """What the node's drivers saw: accepted/rejected current frames, time-outs.
+
+    ``driver_timeout_cycles`` counts the steps integrated with the drivers timed out;
+    ``driver_timeouts`` the episodes (a valid command, then silence beyond the time-out).
+    """
 
     currents_accepted: int = 0
     currents_rejected: int = 0
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
     other_frames: int = 0
     driver_timeout_cycles: int = 0
+    driver_timeouts: int = 0
 
 
 class PlantNode:
@@ -91,6 +96,10 @@ class PlantNode:
         self._stuck_bar: dict[str, float] = {}
         self.counters = NodeCounters()
         self.driver_currents_ma: Currents = _OFF
+        # The latest time-out episode: the step (s) it began at and the piston position (m).
+        self.last_timeout_at_s: float | None = None
+        self.position_at_last_timeout_m: float | None = None
+        self._timing_out = False
         self.faults = faults if faults else None
         self._nominal_supply_pa = plant.pressure_s_pa
 
@@ -190,10 +199,18 @@ class PlantNode:
     def advance(self, time_s: float) -> None:
         """Integrate the plant over [time_s, time_s + period] with the drivers' currents."""
         # A flag, not ``currents is _OFF``: identity of tuples is not kept by compiled code.
-        timed_out = self.driver_timed_out(time_s)
-        currents = _OFF if timed_out else self._commanded
-        if timed_out and self._last_valid_s is not None:
+        silent = self.driver_timed_out(time_s)  # no valid command within the time-out, or none yet
+        currents = _OFF if silent else self._commanded
+        timed_out = silent and self._last_valid_s is not None  # a command came, then silence
+        if timed_out:
             self.counters.driver_timeout_cycles += 1
+            if not self._timing_out:
+                # Tracked per step, not per caller's cycle: one cycle of a stalled live plant
+                # integrates many steps and can hold the end of one episode and a new one.
+                self.counters.driver_timeouts += 1
+                self.last_timeout_at_s = time_s
+                self.position_at_last_timeout_m = self.plant.position_m
+        self._timing_out = timed_out
         self.driver_currents_ma = currents
         if self.faults is not None:
             currents = self.faults.currents(currents, time_s)
