@@ -42,6 +42,7 @@ BAD_VALUES = [
     ("dither.amplitude_ma=900", "amplitude_ma", "half the proportional range"),
     ("supply.tank_pressure_bar=250", "tank_pressure_bar", "below supply_pressure_bar"),
     ("timeouts.joystick_ms=1", "timeouts.joystick_ms", "shorter than one cycle"),
+    ("timeouts.chamber_first_frame_ms=-5", "chamber_first_frame_ms", "greater than or equal to 0"),
     ("valves.characteristic='map'", "map_file", "needs map_file"),
     ("valves.characteristic='spool'", "valves.characteristic", "'ideal' or 'map'"),
     ("cylinder.colour='red'", "cylinder.colour", "Extra inputs are not permitted"),

@@ -268,6 +268,58 @@ def test_a_chamber_dropout_enters_fallback_within_its_timeout_plus_one_cycle() -
     assert_safe(result)
 
 
+def state_sequence(result: SimulationResult) -> list[int]:
+    """The run's states, each run of equal states once."""
+    sequence: list[int] = []
+    for value in result.series["state"]:
+        if not sequence or sequence[-1] != int(value):
+            sequence.append(int(value))
+    return sequence
+
+
+STARTUP_GAP_S = 0.1  # chamber transducers that boot this much later than the controller
+
+
+def test_chamber_frames_late_at_start_up_are_awaited_in_o_not_a_sensor_fault() -> None:
+    """drop:chamber for the first 100 ms (< timeouts.chamber_first_frame_ms): the drive waits
+    in O, all valves closed, CHAMBER_STALE shown but no sensor fault, and never enters
+    FALLBACK; from the first frame on, the run has the states of the run without the gap."""
+    result = run(f"drop:chamber@0+{STARTUP_GAP_S}")
+    assert result.cfg.timeouts.chamber_first_frame_s > STARTUP_GAP_S
+    first_frame = index_at(result, min(m.timestamp for m in group_frames(result, "chamber")))
+    assert first_frame > 0
+    for k in range(first_frame):
+        assert int(result.series["state"][k]) == S.O
+        assert all_closed(result)(k)
+        assert has_flag(result, FaultFlag.CHAMBER_STALE)(k)
+    assert first_cycle(result, has_flag(result, FaultFlag.SENSOR_A | FaultFlag.SENSOR_B),
+                       0.0) == -1
+    assert first_cycle(result, in_state(result, S.FALLBACK), 0.0) == -1
+    assert state_sequence(result) == state_sequence(run(""))
+    assert_safe(result)
+
+
+def test_chamber_frames_that_never_come_are_a_fault_once_the_first_frame_time_is_over() -> None:
+    """drop:chamber from the start, for the whole run: O until timeouts.chamber_first_frame_ms
+    has passed, then the fault policy (FALLBACK) in exactly the next cycle."""
+    result = run("drop:chamber@0")
+    awaited = cycles(result, result.cfg.timeouts.chamber_first_frame_s)
+    assert first_cycle(result, in_state(result, S.FALLBACK), 0.0) == awaited
+    assert all(int(result.series["state"][k]) == S.O for k in range(awaited))
+    assert_safe(result)
+
+
+def test_without_a_first_frame_time_a_missing_chamber_frame_is_a_fault_from_cycle_0() -> None:
+    """timeouts.chamber_first_frame_ms = 0: no waiting. The 100 ms start-up gap is a chamber
+    fault at once, and FALLBACK lasts faults.recovery_cycles past the first frame."""
+    result = run(f"drop:chamber@0+{STARTUP_GAP_S}", "timeouts.chamber_first_frame_ms=0")
+    fallback = first_cycle(result, in_state(result, S.FALLBACK), 0.0)
+    assert 0 <= fallback < cycles(result, STARTUP_GAP_S)
+    left = first_cycle(result, lambda k: not in_state(result, S.FALLBACK)(k), STARTUP_GAP_S)
+    assert left >= index_at(result, STARTUP_GAP_S) + result.cfg.faults.recovery_cycles - 1
+    assert_safe(result)
+
+
 def test_a_single_chamber_frame_with_a_bad_crc_is_flagged_but_not_a_sensor_fault() -> None:
     """e2e:chamber:bad_crc (one frame): counted as bad_crc, CHAMBER_E2E in that cycle; with
     faults.chamber_e2e_fault_frames > 1 the drive carries on (no FALLBACK)."""

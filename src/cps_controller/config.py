@@ -198,6 +198,12 @@ class TimeoutsConfig(_Model):
         default=10.0, gt=0, le=10_000,
         description="CPS_Position older than this: the motion checks do not run",
     )
+    chamber_first_frame_ms: float = Field(
+        default=500.0, ge=0, le=60_000,
+        description="start-up: for this long after the first cycle, a CPS_ChamberPressures "
+        "that has never arrived is awaited (drive held in O, CHAMBER_STALE shown), not a "
+        "sensor fault; 0 = a fault from the first cycle",
+    )
 
     @property
     def joystick_s(self) -> float:
@@ -214,6 +220,10 @@ class TimeoutsConfig(_Model):
     @property
     def position_s(self) -> float:
         return self.position_ms * MS_TO_S
+
+    @property
+    def chamber_first_frame_s(self) -> float:
+        return self.chamber_first_frame_ms * MS_TO_S
 
 
 class E2EConfig(_Model):

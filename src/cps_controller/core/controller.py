@@ -7,7 +7,8 @@ One step, in order (each part lives in its own module):
    one rejection is only a flag);
 2. fault memory (fallback.py): enter / leave the fault modes, auto or latched;
 3. mode: SAFE (external fault, or chamber fault with policy "safe") > O (joystick stale,
-   invalid or not enabled, or the restart lock after a SAFE: all valves closed) > FALLBACK
+   invalid or not enabled, the restart lock after a SAFE, or the first chamber frame still
+   awaited at start-up within ``timeouts.chamber_first_frame_ms``: all valves closed) > FALLBACK
    (chamber fault, policy "fallback") > the Table 1 state chosen by transition management
    (transitions.py, quadrant.py);
 4. currents: fully open valves I_max, the metering valve by the characteristic's inverse
@@ -94,6 +95,7 @@ _MOVING = tuple(s in _TABLE1_MOVING for s in S)  # by state value: a tuple index
 _EXCUSED = CROSSOVER | METERING_SATURATED | NO_PRESSURE_DROP | FORCE_OUT_OF_BAND
 _NO_EVENTS: tuple[Event, ...] = ()
 _NAN = math.nan
+_INF = math.inf
 _new_tuple = tuple.__new__
 
 
@@ -124,6 +126,9 @@ class Controller:
         self._neutral_at_start = cfg.faults.neutral_at_start
         self._policy_safe = cfg.faults.chamber_sensor_policy is SensorFaultPolicy.SAFE
         self._e2e_fault_cycles = cfg.faults.chamber_e2e_fault_frames
+        # Cycles from the start in which a chamber frame that never came is awaited, not a fault.
+        self._chamber_await_cycles = math.ceil(
+            cfg.timeouts.chamber_first_frame_s / cfg.cycle.period_s - 1e-9)
         self._alpha = cfg.faults.fallback_alpha
         self._beta = cfg.faults.fallback_beta
         self._v_fallback = cfg.faults.fallback_max_velocity_mm_s * 1e-3
@@ -196,6 +201,18 @@ class Controller:
             if e2e_run >= self._e2e_fault_cycles:
                 e2e_run = self._e2e_fault_cycles
                 cflags |= SENSOR_A | SENSOR_B
+        # Start-up: transducers may boot later than the controller. Until the first chamber
+        # frame arrives (within timeouts.chamber_first_frame_ms) the readings are awaited, not
+        # faulty: the drive waits in O with CHAMBER_STALE shown, and the fault policy is not
+        # entered (its FALLBACK would outlast the sensors' arrival by recovery_cycles). A frame
+        # that arrived but was rejected is not awaited; nor is one that never comes in time.
+        awaiting_chamber = (
+            cycle < self._chamber_await_cycles
+            and inputs.chamber_age_s == _INF
+            and not cflags & CHAMBER_E2E
+        )
+        if awaiting_chamber:
+            cflags = CHAMBER_STALE
         deflection = inputs.deflection_percent
         enable_now = joystick_usable and bool(inputs.enable)
         enable_prev = bool(inputs.enable) if joystick_usable else state.enable_prev
@@ -257,7 +274,7 @@ class Controller:
         if fz_b_run >= self._frozen_cycles:
             cflags |= SENSOR_B
 
-        chamber_fault = (cflags & _CHAMBER_FAULT) != 0
+        chamber_fault = (cflags & _CHAMBER_FAULT) != 0 and not awaiting_chamber
         try:
             external = int(inputs.external_faults)
         except (TypeError, ValueError, OverflowError):  # a shell bug must not stop the cycle
@@ -370,7 +387,7 @@ class Controller:
                     restart_lock = False
                 else:
                     flags |= LATCHED
-            if restart_lock or not enable_now:
+            if restart_lock or not enable_now or awaiting_chamber:
                 new = S.O
             elif sensor_fault:
                 new = S.FALLBACK

@@ -10,7 +10,9 @@ Each check sets its own ``FaultFlag`` bit; none raises. The verdicts:
 - Chamber pressures (one verdict per sensor): status not OK, not finite or outside the sensor
   range ``[faults.pressure_min_bar, faults.pressure_max_bar]`` -> SENSOR_A / SENSOR_B; the
   message stale -> CHAMBER_STALE. These enter the fault policy (fallback or safe) at once: the
-  reading of this cycle is unusable, and staleness is already debounced by its timeout.
+  reading of this cycle is unusable, and staleness is already debounced by its timeout. (Only
+  at start-up is a frame that has not arrived yet awaited instead, for
+  ``timeouts.chamber_first_frame_ms``: controller.py holds the drive in O meanwhile.)
   A rejected frame -> CHAMBER_E2E only (the flag, the last accepted values are used, as for the
   joystick); the controller counts consecutive cycles with a rejection and only
   ``faults.chamber_e2e_fault_frames`` of them mark both sensors faulty (they share one frame)
