@@ -172,10 +172,10 @@ def dedup(states: list[str]) -> list[str]:
 
 
 # "It was moving when stopped": the peak speed over this window before the stop must reach
-# half the commanded 200 mm/s. A window, not the last sample: a VM stall of all processes just
-# before the stop (25-100 ms seen, up to 20 such driver time-outs in one 7 s run) lets the
-# plant's drivers time out and the piston stop for a moment, which says nothing about the
-# controller's stop. A held load creeps < 1 mm/s, so 100 mm/s cannot come from a held load.
+# half the commanded 200 mm/s. A window, not the last sample: a stall of the controller or the
+# hub just before the stop, often of every process at once (25-100 ms seen, up to 20 driver
+# time-outs in one 7 s run), lets the plant's drivers time out and the piston stop for a moment,
+# which says nothing about the controller's stop. A held load creeps < 1 mm/s.
 MOVING_WINDOW_S = 0.25
 MOVING_SPEED_M_S = 0.1
 
