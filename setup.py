@@ -34,7 +34,7 @@ COMPILED: tuple[str, ...] = (
     "src/cps_controller/canio/port.py",
     "src/cps_controller/core/controller.py",
     "src/cps_controller/core/dither.py",
-    "src/cps_controller/core/fallback.py",
+    "src/cps_controller/core/fault_memory.py",
     "src/cps_controller/core/force.py",
     "src/cps_controller/core/joystick.py",
     "src/cps_controller/core/metering.py",
@@ -42,8 +42,9 @@ COMPILED: tuple[str, ...] = (
     "src/cps_controller/core/quadrant.py",
     "src/cps_controller/core/supervision.py",
     "src/cps_controller/core/transitions.py",
-    "src/cps_controller/hydraulics.py",
-    "src/cps_controller/invariants.py",
+    "src/cps_controller/cycle/invariants.py",
+    "src/cps_controller/cycle/schedule.py",
+    "src/cps_controller/hydraulics/orifice.py",
     "src/cps_controller/plant/energy.py",
     "src/cps_controller/plant/loads.py",
     "src/cps_controller/plant/model.py",
@@ -54,8 +55,7 @@ COMPILED: tuple[str, ...] = (
     "src/cps_controller/runtime/executor.py",
     "src/cps_controller/runtime/service.py",
     "src/cps_controller/runtime/stats.py",
-    "src/cps_controller/schedule.py",
-    "src/cps_controller/sim.py",
+    "src/cps_controller/sim/lockstep.py",
 )
 
 

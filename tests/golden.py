@@ -57,7 +57,7 @@ def _sha256(path: Path) -> str:
 
 def _cli(argv: list[str]) -> int:
     """The command line in-process, its printed report swallowed."""
-    from cps_controller import cli
+    from cps_controller.cli import main as cli
 
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         return int(cli.main(["--log-level", "error", "--log-format", "json", *argv]))
@@ -161,7 +161,7 @@ def _random_frame(rng: random.Random, contract_ids: list[int]) -> can.Message:
 
 def _valid_frames(rng: random.Random, cycles: int) -> list[tuple[float, can.Message]]:
     """Real contract frames from a short run, some of them bit-flipped, in cycle order."""
-    from cps_controller.sim import load_run, run_lockstep
+    from cps_controller.sim.lockstep import load_run, run_lockstep
 
     scenario, cfg = load_run("compressive", [f"scenario.duration_s={cycles * 1.5e-3}"])
     frames = run_lockstep(scenario, cfg).frames

@@ -12,8 +12,8 @@ from structlog.testing import capture_logs
 from conftest import write_customer_dbc
 from cps_controller.canio.busload import contract_bus_load, worst_case_frame_bits
 from cps_controller.canio.contract import default_dbc_path, load_database
-from cps_controller.cli import main
-from cps_controller.commands.dbc import run_busload
+from cps_controller.cli.commands.dbc import run_busload
+from cps_controller.cli.main import main
 
 
 def test_a_classic_8_byte_frame_with_11_bit_id_is_135_bits_worst_case() -> None:

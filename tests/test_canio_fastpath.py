@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from cps_controller.canio.contract import GROUPS, Accepted, Contract, Rejected
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs
-from cps_controller.invariants import InvariantChecker
+from cps_controller.cycle.invariants import InvariantChecker
 
 values = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=64),

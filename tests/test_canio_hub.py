@@ -16,7 +16,7 @@ import pytest
 
 from cps_controller.canio.buses import open_bus
 from cps_controller.canio.hub import Hub
-from cps_controller.cli import main
+from cps_controller.cli.main import main
 from cps_controller.config import BusConfig
 from cps_controller.errors import BusError
 

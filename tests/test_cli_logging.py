@@ -7,8 +7,8 @@ import json
 import pytest
 import structlog
 
-from cps_controller.cli import build_parser, main
-from cps_controller.logsetup import configure_logging
+from cps_controller.cli.logsetup import configure_logging
+from cps_controller.cli.main import build_parser, main
 
 COMMANDS = ["config", "dbc", "doctor", "hub", "plant", "replay", "run", "simulate"]
 

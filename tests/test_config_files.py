@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from cps_controller.cli import main
+from cps_controller.cli.main import main
 from cps_controller.config import load_config
 from cps_controller.errors import ConfigError
 

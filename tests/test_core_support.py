@@ -6,11 +6,12 @@ import copy
 from pathlib import Path
 from typing import Any
 
-from cps_controller.config import BAR_TO_PA, CpsConfig, config_from_dict
+from cps_controller.config import CpsConfig, config_from_dict
 from cps_controller.core.controller import Controller
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.types import Inputs, SensorStatus
-from cps_controller.valvemap_io import characteristic_from_config
+from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
+from cps_controller.units import BAR_TO_PA
 
 REPO = Path(__file__).resolve().parent.parent
 MAP_PATH = REPO / "config" / "valve_maps" / "seat_valve_fine_notch.csv"

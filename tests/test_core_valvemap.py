@@ -10,9 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cps_controller.errors import ValveMapError
-from cps_controller.hydraulics import orifice_root, orifice_root_regularised
-from cps_controller.valvemap import IdealValve, MeasuredValveMap, ValveCharacteristicModel
-from cps_controller.valvemap_io import characteristic_from_config, load_valve_map
+from cps_controller.hydraulics.orifice import orifice_root, orifice_root_regularised
+from cps_controller.hydraulics.valve_map import (
+    IdealValve,
+    MeasuredValveMap,
+    ValveCharacteristicModel,
+)
+from cps_controller.hydraulics.valve_map_csv import characteristic_from_config, load_valve_map
 from test_core_support import MAP_PATH, make_config
 
 P_N = 5e5

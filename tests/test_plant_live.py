@@ -13,11 +13,11 @@ import can
 import pytest
 
 from cps_controller.canio.contract import Contract
-from cps_controller.commands.plant import LivePlant
-from cps_controller.plant.build import build_machine
-from cps_controller.plant.scenario import load_scenario
+from cps_controller.cli.commands.plant import LivePlant
+from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
 from cps_controller.runtime.executor import Tick
-from cps_controller.valvemap_io import characteristic_from_config
+from cps_controller.sim.machine import build_machine
+from cps_controller.sim.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 WALL_AT_START_S = 1.7e9  # the wall clock (receive timestamps) at scenario time 0

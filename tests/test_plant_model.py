@@ -11,10 +11,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cps_controller.config import load_config
-from cps_controller.hydraulics import orifice_root_regularised
+from cps_controller.hydraulics.orifice import orifice_root_regularised
+from cps_controller.hydraulics.valve_map import IdealValve
 from cps_controller.plant.driver import run_currents
 from cps_controller.plant.model import Plant, regularised_root
-from cps_controller.valvemap import IdealValve
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper_simulation.toml"

@@ -8,10 +8,10 @@ import can
 
 from cps_controller.canio.contract import Accepted, Contract
 from cps_controller.config import CpsConfig, load_config
+from cps_controller.hydraulics.valve_map import IdealValve
 from cps_controller.plant.model import Plant
 from cps_controller.plant.node import PlantNode
-from cps_controller.plant.scenario import SensorFaultEvent
-from cps_controller.valvemap import IdealValve
+from cps_controller.sim.scenario import SensorFaultEvent
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 DT = 0.0015

@@ -15,12 +15,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cps_controller.config import load_config
-from cps_controller.hydraulics import orifice_root_regularised
+from cps_controller.hydraulics.orifice import orifice_root_regularised
+from cps_controller.hydraulics.valve_map import IdealValve
 from cps_controller.plant.driver import run_currents
 from cps_controller.plant.loads import Breakpoint, RampProfile
 from cps_controller.plant.model import Plant
 from cps_controller.plant.valves import Currents
-from cps_controller.valvemap import IdealValve
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 DT = 0.0015

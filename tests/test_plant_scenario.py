@@ -8,9 +8,9 @@ import pytest
 
 from cps_controller.canio.contract import Contract
 from cps_controller.errors import ScenarioError
-from cps_controller.plant.build import build_machine
-from cps_controller.plant.scenario import load_scenario
-from cps_controller.valvemap import IdealValve
+from cps_controller.hydraulics.valve_map import IdealValve
+from cps_controller.sim.machine import build_machine
+from cps_controller.sim.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 EXPECTED = {"compressive", "tensile", "inertia", "inertia_unmanaged", "bucket_stick",

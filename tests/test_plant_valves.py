@@ -7,8 +7,8 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
+from cps_controller.hydraulics.valve_map import IdealValve
 from cps_controller.plant.valves import ValveDynamics, play
-from cps_controller.valvemap import IdealValve
 
 DT = 0.0015
 

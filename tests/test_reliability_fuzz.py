@@ -20,10 +20,10 @@ from cps_controller.canio.contract import Accepted, Contract, Rejected
 from cps_controller.canio.port import InputPort
 from cps_controller.config import load_config
 from cps_controller.errors import ConfigError, LogFileError, ScenarioError, ValveMapError
-from cps_controller.faults.spec import parse_fault
+from cps_controller.hydraulics.valve_map_csv import load_valve_map
 from cps_controller.replay.sources import open_log
-from cps_controller.sim import load_run, run_lockstep
-from cps_controller.valvemap_io import load_valve_map
+from cps_controller.sim.injection.spec import parse_fault
+from cps_controller.sim.lockstep import load_run, run_lockstep
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_simulation.toml"

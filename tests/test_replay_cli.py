@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from cps_controller import cli
-from cps_controller.commands import replay as replay_command
+from cps_controller.cli import main as cli
+from cps_controller.cli.commands import replay as replay_command
 from cps_controller.config import CpsConfig
 from test_replay_offline import config, record_log, stand_in_parts
 

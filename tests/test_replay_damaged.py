@@ -10,8 +10,8 @@ from pathlib import Path
 import can
 import pytest
 
-from cps_controller import cli
-from cps_controller.commands import replay as replay_command
+from cps_controller.cli import main as cli
+from cps_controller.cli.commands import replay as replay_command
 from cps_controller.replay.sources import LogReadError, open_log
 from test_replay_offline import config, record_log, stand_in_parts
 

@@ -19,18 +19,18 @@ import can
 import numpy as np
 import pytest
 
-from cps_controller import cli
 from cps_controller.canio import e2e
 from cps_controller.canio.batch import BatchReceiver, BatchSender
 from cps_controller.canio.contract import Contract
+from cps_controller.cli import main as cli
 from cps_controller.config import CpsConfig, load_config
-from cps_controller.replay.blf_fast import (
+from cps_controller.replay.batched import FastOfflineReplay, fast_path_unavailable
+from cps_controller.replay.blf_batch import (
     KIND_NAMES,
     FrameBatch,
     concat_batches,
     open_blf_batches,
 )
-from cps_controller.replay.fast import FastOfflineReplay, fast_path_unavailable
 from cps_controller.replay.offline import OfflineReplay, ReplayParts, frame_kind
 from cps_controller.replay.parts import build_parts
 from cps_controller.replay.sources import open_log
@@ -271,7 +271,7 @@ def test_the_fast_path_equals_the_reference_with_the_stand_in_and_small_batches(
     cfg = cfg_()
     log = tmp_path / "faulty.blf"
     faulty_log(log, cfg, cycles=1500, seed=7)
-    monkeypatch.setattr("cps_controller.replay.blf_fast.DEFAULT_BATCH_BYTES", 3000)
+    monkeypatch.setattr("cps_controller.replay.blf_batch.DEFAULT_BATCH_BYTES", 3000)
     reference, fast = run_both(log, lambda: stand_in_parts(cfg), compare=True, max_gap_s=1.0)
     assert_same(reference, fast)
 

@@ -17,10 +17,10 @@ from cps_controller.canio.contract import Contract
 from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig, load_config
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs
+from cps_controller.cycle.schedule import status_due
 from cps_controller.replay.offline import OfflineReplay, ReplayParts
 from cps_controller.replay.sources import open_log
 from cps_controller.replay.writers import open_writer
-from cps_controller.schedule import status_due
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_simulation.toml"

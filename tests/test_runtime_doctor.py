@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from conftest import is_compiled
-from cps_controller.cli import build_parser
-from cps_controller.commands.doctor import can_interfaces, collect, kernel_facts
+from cps_controller.cli.commands.doctor import can_interfaces, collect, kernel_facts
+from cps_controller.cli.main import build_parser
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 

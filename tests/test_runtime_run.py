@@ -8,7 +8,7 @@ from pathlib import Path
 import can
 import pytest
 
-from cps_controller.cli import build_parser
+from cps_controller.cli.main import build_parser
 from cps_controller.errors import BusError, ConfigError, CpsError
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"

@@ -17,12 +17,12 @@ from cps_controller.canio.port import InputPort, OutputPort, PortCounters
 from cps_controller.config import load_config
 from cps_controller.core.types import ControlState, Outputs
 from cps_controller.errors import ConfigError
+from cps_controller.runtime.build import LoopSettings, build_service
 from cps_controller.runtime.clock import SimulatedClock
 from cps_controller.runtime.executor import CyclicExecutor, Tick
 from cps_controller.runtime.service import WARM_UP_GUARD_NS
 from cps_controller.runtime.stats import CycleStats
-from cps_controller.runtime.wiring import LoopSettings, build_service
-from cps_controller.sim import load_run, run_lockstep
+from cps_controller.sim.lockstep import load_run, run_lockstep
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 PERIOD_NS = 1_500_000

@@ -8,8 +8,8 @@ from pathlib import Path
 import can
 
 from cps_controller.config import load_config
+from cps_controller.runtime.build import LoopSettings, build_service, watchdog_interval_ns
 from cps_controller.runtime.clock import SimulatedClock
-from cps_controller.runtime.wiring import LoopSettings, build_service, watchdog_interval_ns
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 

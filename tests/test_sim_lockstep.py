@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cps_controller.sim import Lockstep, load_run
+from cps_controller.sim.lockstep import Lockstep, load_run
 
 
 @pytest.mark.parametrize(

@@ -9,8 +9,8 @@ import can
 import pytest
 
 from cps_controller.canio.contract import Accepted, Contract
-from cps_controller.cli import main
-from cps_controller.sim import SimulationResult, load_run, run_lockstep, write_outputs
+from cps_controller.cli.main import main
+from cps_controller.sim.lockstep import SimulationResult, load_run, run_lockstep, write_outputs
 
 BRAKING = {"II", "IV"}
 

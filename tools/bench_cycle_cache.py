@@ -64,7 +64,7 @@ def recorded_cycles(scenario: str, cycles: int, period_s: float) -> list[list[An
     """The machine-side frames of a lockstep run, grouped by the cycle they arrive in."""
     from bench_timing import BENCH_SET
     from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
-    from cps_controller.sim import load_run, run_lockstep
+    from cps_controller.sim.lockstep import load_run, run_lockstep
 
     run_scenario, cfg = load_run(scenario, [f"scenario.duration_s={cycles * period_s + 1.0}",
                                             *BENCH_SET])
@@ -82,11 +82,11 @@ def recorded_cycles(scenario: str, cycles: int, period_s: float) -> list[list[An
 
 def run_mode(mode: str, per_cycle: list[list[Any]], gap_ns: int, scenario: str) -> dict[str, Any]:
     from bench_timing import BENCH_SET
-    from cps_controller.commands.plant import resolve_scenario
+    from cps_controller.cli.commands.plant import resolve_scenario
     from cps_controller.config import load_config
-    from cps_controller.plant.scenario import load_scenario
+    from cps_controller.runtime.build import build_service
     from cps_controller.runtime.stats import PHASES, summarise_ns
-    from cps_controller.runtime.wiring import build_service
+    from cps_controller.sim.scenario import load_scenario
 
     config = load_scenario(resolve_scenario(scenario)).config_path
     cfg = load_config(config, BENCH_SET)
@@ -134,8 +134,8 @@ def main() -> int:
     parser.add_argument("--scenario", default="bucket_stick")
     parser.add_argument("--out", type=Path, help="also write the JSON here")
     args = parser.parse_args()
-    from cps_controller.buildinfo import build_kind
-    from cps_controller.logsetup import configure_logging
+    from cps_controller.cli.buildinfo import build_kind
+    from cps_controller.cli.logsetup import configure_logging
 
     configure_logging("warning", "json")  # core events to stderr: stdout carries the JSON
 

@@ -17,9 +17,9 @@ from pathlib import Path
 
 from cps_controller.config import CpsConfig, load_config
 from cps_controller.errors import CpsError
+from cps_controller.hydraulics.valve_map import IdealValve, ValveCharacteristicModel
 from cps_controller.plant.model import Plant
 from cps_controller.plant.valves import Currents
-from cps_controller.valvemap import IdealValve, ValveCharacteristicModel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,7 +35,7 @@ SEQUENCE: list[tuple[float, Currents]] = [
 
 def characteristic(cfg: CpsConfig) -> tuple[ValveCharacteristicModel, str]:
     try:
-        from cps_controller.valvemap_io import characteristic_from_config  # type: ignore[import-not-found,unused-ignore]
+        from cps_controller.hydraulics.valve_map_csv import characteristic_from_config  # type: ignore[import-not-found,unused-ignore]
 
         return characteristic_from_config(cfg), str(cfg.valves.characteristic)
     except (ImportError, CpsError):  # no map support yet: fall back to the ideal law

@@ -30,14 +30,14 @@ from typing import Any
 
 import can
 
-from cps_controller.buildinfo import build_kind
 from cps_controller.canio.contract import Contract
 from cps_controller.canio.port import InputPort
+from cps_controller.cli.buildinfo import build_kind
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import Inputs
-from cps_controller.plant.build import build_machine
-from cps_controller.sim import load_run, run_lockstep
-from cps_controller.valvemap_io import characteristic_from_config
+from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
+from cps_controller.sim.lockstep import load_run, run_lockstep
+from cps_controller.sim.machine import build_machine
 
 
 def plant_only_us(scenario: Any, cfg: Any, currents: list[tuple[float, float, float, float]],

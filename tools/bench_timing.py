@@ -80,9 +80,9 @@ def lateness_summary(lateness_ns: npt.NDArray[np.int64], period_ns: int,
 def run_empty_loop(config: Path, cycles: int, dump: Path) -> int:
     """The baseline: same executor, clock and real-time set-up, an empty body."""
     from cps_controller.config import load_config
+    from cps_controller.runtime.build import LoopSettings, make_executor
     from cps_controller.runtime.rtsetup import RealtimeSession
     from cps_controller.runtime.stats import CHANNELS
-    from cps_controller.runtime.wiring import LoopSettings, make_executor
 
     cfg = load_config(config, [f"runtime.stats_interval_s={cycles * 0.0015 * 2 + 10}"])
     settings = LoopSettings.from_config(cfg)
@@ -159,7 +159,7 @@ def record_stream(scenario_name: str, cycles: int, path: Path) -> None:
     import can
 
     from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
-    from cps_controller.sim import load_run, run_lockstep
+    from cps_controller.sim.lockstep import load_run, run_lockstep
 
     duration_s = cycles * 0.0015 + 2.0
     scenario, cfg = load_run(scenario_name, [
@@ -179,11 +179,11 @@ def run_recorded_controller(config: Path, stream_path: Path, cycles: int, dump: 
     """The controller's real service loop fed by a recorded stream (see RecordedStream)."""
     import can
 
-    from cps_controller.commands.run import dump_timing
+    from cps_controller.cli.commands.run import dump_timing
     from cps_controller.config import load_config
+    from cps_controller.runtime.build import build_service
     from cps_controller.runtime.rtsetup import RealtimeSession
     from cps_controller.runtime.service import ServiceTiming
-    from cps_controller.runtime.wiring import build_service
 
     cfg = load_config(config, [f"runtime.stats_interval_s={cycles * 0.0015 * 2 + 10}",
                                *BENCH_SET, *extra_set])
@@ -342,9 +342,9 @@ def phase_summary(samples: npt.NDArray[np.int64]) -> dict[str, Any]:
 
 
 def benchmark(args: argparse.Namespace) -> dict[str, Any]:
-    from cps_controller.commands.plant import resolve_scenario
+    from cps_controller.cli.commands.plant import resolve_scenario
     from cps_controller.config import load_config
-    from cps_controller.plant.scenario import load_scenario
+    from cps_controller.sim.scenario import load_scenario
 
     scenario = load_scenario(resolve_scenario(args.scenario))
     config = scenario.config_path
@@ -470,7 +470,7 @@ def main() -> int:
     if args.recorded_controller:
         return run_recorded_controller(args.config, args.stream, args.cycles, args.dump,
                                        args.set)
-    from cps_controller.buildinfo import build_kind
+    from cps_controller.cli.buildinfo import build_kind
 
     load_before = os.getloadavg()[0]
     result = benchmark(args)

@@ -12,8 +12,9 @@ CPS_COMPILE=1 "$venv/bin/pip" install -q --force-reinstall --no-deps .  # the co
 "$venv/bin/python" - <<'PY'
 import importlib
 import sys
-modules = ["cps_controller.sim", "cps_controller.core.controller", "cps_controller.plant.model",
-           "cps_controller.canio.port", "cps_controller.invariants"]
+modules = ["cps_controller.sim.lockstep", "cps_controller.core.controller",
+           "cps_controller.plant.model",
+           "cps_controller.canio.port", "cps_controller.cycle.invariants"]
 pure = [m for m in modules if str(importlib.import_module(m).__file__).endswith(".py")]
 if pure:
     sys.exit(f"check_compiled: not compiled: {', '.join(pure)}")

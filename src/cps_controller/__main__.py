@@ -2,6 +2,6 @@
 
 import sys
 
-from cps_controller.cli import main
+from cps_controller.cli.main import main
 
 sys.exit(main())

@@ -1,7 +1,7 @@
 """The CAN shell of the controller: contract (DBC + roles), E2E codec, ports and buses.
 
 - :mod:`~cps_controller.canio.e2e`: CRC-8/SAE-J1850 and the alive counter.
-- :mod:`~cps_controller.canio.codec`, :mod:`~cps_controller.canio.compiled`: precompiled
+- :mod:`~cps_controller.canio.codec`, :mod:`~cps_controller.canio.codegen`: precompiled
   per-message codecs (cantools is the parser and the reference).
 - :mod:`~cps_controller.canio.contract`: ``Contract``, ``FrameSender``, ``FrameReceiver``.
 - :mod:`~cps_controller.canio.port`: ``InputPort`` (frames -> ``Inputs``), ``OutputPort``.

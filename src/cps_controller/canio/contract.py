@@ -34,7 +34,7 @@ import cantools
 
 from cps_controller.canio import e2e
 from cps_controller.canio.codec import MessageCodec, SignalCodec, build_message
-from cps_controller.canio.compiled import (
+from cps_controller.canio.codegen import (
     compile_decoder,
     compile_encoder,
     compile_positional_encoder,

@@ -21,9 +21,10 @@ from cps_controller.canio.contract import (
     Rejected,
     RejectReason,
 )
-from cps_controller.config import BAR_TO_PA, KN_TO_N, CpsConfig
+from cps_controller.config import CpsConfig
 from cps_controller.core.types import INF, Inputs, Outputs, SensorStatus
 from cps_controller.errors import ContractError
+from cps_controller.units import BAR_TO_PA, KN_TO_N
 
 _INPUT_GROUPS: tuple[str, ...] = ("joystick", "chamber", "supply")
 

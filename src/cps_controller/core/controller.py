@@ -40,7 +40,7 @@ import math
 
 from cps_controller.config import CpsConfig, SensorFaultPolicy
 from cps_controller.core.dither import Dither
-from cps_controller.core.fallback import update_fault_memory
+from cps_controller.core.fault_memory import update_fault_memory
 from cps_controller.core.flags import (
     ALL,
     CHAMBER_E2E,
@@ -77,7 +77,7 @@ from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.supervision import Supervisor
 from cps_controller.core.transitions import TransitionManager
 from cps_controller.core.types import ControlState, Event, Inputs, Outputs
-from cps_controller.valvemap import ValveCharacteristicModel
+from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
 __all__ = ["Controller"]
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from cps_controller.valvemap import ValveCharacteristicModel
+from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
 __all__ = ["Meter", "Metering"]
 

@@ -62,7 +62,7 @@ from typing import NamedTuple
 from cps_controller.config import CpsConfig
 from cps_controller.core.quadrant import AT, BT, PA, PB, VALVE_NAMES
 from cps_controller.core.types import ControlState
-from cps_controller.valvemap import ValveCharacteristicModel
+from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
 __all__ = ["LineSpec", "Plausibility", "valve_suspects"]
 

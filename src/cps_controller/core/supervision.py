@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from cps_controller.config import BAR_TO_PA, CpsConfig, SupplySource
+from cps_controller.config import CpsConfig, SupplySource
 from cps_controller.core.flags import (
     CHAMBER_E2E,
     CHAMBER_STALE,
@@ -46,6 +46,7 @@ from cps_controller.core.flags import (
 )
 from cps_controller.core.joystick import deflection_valid
 from cps_controller.core.types import Inputs
+from cps_controller.units import BAR_TO_PA
 
 __all__ = ["Supervisor", "SupplyVerdict"]
 

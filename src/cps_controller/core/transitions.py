@@ -44,7 +44,7 @@ from cps_controller.config import CpsConfig
 from cps_controller.core.force import ForceBands
 from cps_controller.core.quadrant import table1_state
 from cps_controller.core.types import ControlState
-from cps_controller.valvemap import ValveCharacteristicModel
+from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
 __all__ = ["TransitionManager"]
 

@@ -44,13 +44,14 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from cps_controller.config import BAR_TO_PA, CpsConfig, PlantConfig
+from cps_controller.config import CpsConfig, PlantConfig
 from cps_controller.errors import ConfigError
 from cps_controller.plant.loads import GravityLoad
 from cps_controller.plant.valves import Currents, ValveDynamics
+from cps_controller.units import BAR_TO_PA
 
 if TYPE_CHECKING:  # the plant only calls the characteristic; no import cost at run time
-    from cps_controller.valvemap import ValveCharacteristicModel
+    from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
 ROS2_GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 

@@ -22,12 +22,13 @@ from dataclasses import dataclass, field
 import can
 
 from cps_controller.canio.contract import Contract, Rejected
-from cps_controller.config import BAR_TO_PA, CpsConfig
+from cps_controller.config import CpsConfig
 from cps_controller.errors import ConfigError
-from cps_controller.plant.faults import PlantFaults
+from cps_controller.plant.machine_faults import PlantFaults
 from cps_controller.plant.model import Plant
-from cps_controller.plant.scenario import SensorFaultEvent
 from cps_controller.plant.valves import Currents
+from cps_controller.sim.scenario import SensorFaultEvent
+from cps_controller.units import BAR_TO_PA
 
 SUPPLY_PERIOD_S = 0.010
 STATUS_OK, STATUS_ERROR = 0, 1

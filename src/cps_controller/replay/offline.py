@@ -12,9 +12,10 @@ controller's own output groups (found in the log) are never fed back, they are d
 ``--compare``; everything else is counted by kind (error, remote, FD, extended, unknown ID).
 No exception escapes a cycle: faults are flags and counters. Reading errors end the replay with
 :class:`~cps_controller.replay.sources.LogReadError` after the output so far was written.
-Every re-run cycle passes the safety invariant checker (:mod:`cps_controller.invariants`, built
-from the controller's ``cfg``); violations are counted in the result and, with
-``strict_invariants``, raise :class:`~cps_controller.errors.InvariantViolation` after the run.
+Every re-run cycle passes the safety invariant checker
+(:mod:`cps_controller.cycle.invariants`, built from the controller's ``cfg``); violations are
+counted in the result and, with ``strict_invariants``, raise
+:class:`~cps_controller.errors.InvariantViolation` after the run.
 """
 
 from __future__ import annotations
@@ -30,10 +31,10 @@ import can
 from cps_controller.canio.contract import Contract
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import Inputs, Outputs
+from cps_controller.cycle.invariants import InvariantChecker
+from cps_controller.cycle.schedule import status_due
 from cps_controller.errors import InvariantViolation
-from cps_controller.invariants import InvariantChecker
 from cps_controller.replay.compare import Comparator, CompareResult
-from cps_controller.schedule import status_due
 
 TIMESTAMP_TOLERANCE_S: Final = 1e-6
 ORIGIN_SEARCH_FRAMES: Final = 20_000  # frames buffered while looking for a recorded output
@@ -80,7 +81,7 @@ class ReplayParts:
     ``receiver(group)`` makes a fresh decoder for a group (recorded and re-run outputs).
     ``cfg`` enables the safety invariant checker on every re-run cycle (None: no checker).
     ``contract`` (with the contract's own ports) lets a replay take the batch path
-    (:mod:`cps_controller.replay.fast`).
+    (:mod:`cps_controller.replay.batched`).
     """
 
     period_s: float

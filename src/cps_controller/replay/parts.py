@@ -9,8 +9,8 @@ from cps_controller.canio.contract import Contract
 from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig
 from cps_controller.core.controller import Controller
+from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
 from cps_controller.replay.offline import ReplayParts
-from cps_controller.valvemap_io import characteristic_from_config
 
 
 def build_parts(cfg: CpsConfig) -> ReplayParts:

@@ -12,21 +12,22 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from cps_controller.canio.contract import Contract
-from cps_controller.config import MM_TO_M, CpsConfig
+from cps_controller.config import CpsConfig
 from cps_controller.plant.energy import EnergyAccumulator
 from cps_controller.plant.loads import Breakpoint, RampProfile
 from cps_controller.plant.model import Plant
 from cps_controller.plant.node import PlantNode
 from cps_controller.plant.operator import PositionOperator, ScriptedOperator
-from cps_controller.plant.scenario import (
+from cps_controller.sim.scenario import (
     PositionTrajectory,
     Scenario,
     SinusoidTrajectory,
     VelocityTrajectory,
 )
+from cps_controller.units import MM_TO_M
 
 if TYPE_CHECKING:
-    from cps_controller.valvemap import ValveCharacteristicModel
+    from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
 
 def velocity_profile(scenario: Scenario) -> Callable[[float], float] | None:

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from cps_controller.errors import ValveMapError
-from cps_controller.hydraulics import orifice_root_regularised
+from cps_controller.hydraulics.orifice import orifice_root_regularised
 
 __all__ = [
     "GridProblem",

@@ -13,7 +13,7 @@ replays onto the same cycle grid. Per cycle:
 4. the invariant checker checks the cycle's inputs, outputs and produced frames.
 
 Faults (``faults`` argument, ``--inject``, scenario ``faults = [...]``; grammar in
-:mod:`cps_controller.faults.spec`) act on the frames between the nodes (dropped, corrupted,
+:mod:`cps_controller.sim.injection.spec`) act on the frames between the nodes (dropped, corrupted,
 failed sends) or inside the machine (transducers, stuck poppets, supply collapse), never in the
 controller. :class:`Lockstep` runs cycle by cycle (the soak tool uses it without recording).
 
@@ -41,14 +41,14 @@ from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import ControlState, Event, FaultFlag, Outputs
+from cps_controller.cycle.invariants import InvariantChecker
+from cps_controller.cycle.schedule import status_due
 from cps_controller.errors import ScenarioError
-from cps_controller.faults import FaultSpec, build_plan, parse_fault, parse_faults
-from cps_controller.invariants import InvariantChecker
-from cps_controller.plant.build import build_machine
-from cps_controller.plant.scenario import Scenario, load_scenario
+from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
 from cps_controller.resources import data_root
-from cps_controller.schedule import status_due
-from cps_controller.valvemap_io import characteristic_from_config
+from cps_controller.sim.injection import FaultSpec, build_plan, parse_fault, parse_faults
+from cps_controller.sim.machine import build_machine
+from cps_controller.sim.scenario import Scenario, load_scenario
 
 PA_TO_BAR = 1.0e-5
 M3_S_TO_L_MIN = 60_000.0
@@ -140,7 +140,8 @@ def scenario_faults(scenario: Scenario, extra: Sequence[str | FaultSpec] = ()) -
 class Lockstep:
     """One lockstep run, cycle by cycle: :meth:`step` advances one cycle, :meth:`result` sums up.
 
-    ``faults`` are injected between the nodes or inside the machine (:mod:`cps_controller.faults`).
+    ``faults`` are injected between the nodes or inside the machine
+    (:mod:`cps_controller.sim.injection`).
     ``record_frames`` keeps every frame on the bus; ``record_series`` keeps the per-cycle rows;
     ``meter_energy`` runs the energy meter. Without them a run's memory stays flat (soak).
     A failing controller send is handled as the runtime does: BUS_ERROR (the core goes SAFE),
@@ -483,7 +484,7 @@ def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = Tru
     written.append(summary_path)
     if figure:
         try:
-            from cps_controller.plots import write_figure
+            from cps_controller.sim.plots import write_figure
         except ImportError:  # pragma: no cover - matplotlib is the plots extra
             return written
         fig_path = out_dir / "figure.png"

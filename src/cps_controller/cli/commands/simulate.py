@@ -13,9 +13,9 @@ from typing import Any
 
 import structlog
 
-from cps_controller.faults.spec import __doc__ as _GRAMMAR_DOC
-from cps_controller.progress import ProgressBar
-from cps_controller.sim import load_run, run_lockstep, write_outputs
+from cps_controller.cli.progress import ProgressBar
+from cps_controller.sim.injection.spec import __doc__ as _GRAMMAR_DOC
+from cps_controller.sim.lockstep import load_run, run_lockstep, write_outputs
 
 log = structlog.get_logger("cps_controller.simulate")
 

@@ -1,7 +1,7 @@
 """The ``cps-controller`` command: the composition root.
 
 Parses the command line, configures logging (the only place that does), and dispatches to the
-subcommand modules in :mod:`cps_controller.commands`. Exit status: 0 success, 1 a check failed
+subcommand modules in :mod:`cps_controller.cli.commands`. Exit status: 0 success, 1 a check failed
 (for example ``replay --compare`` found a difference), 2 bad input (config, file, arguments).
 """
 
@@ -13,9 +13,10 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-from cps_controller import __version__, commands
+from cps_controller import __version__
+from cps_controller.cli import commands
+from cps_controller.cli.logsetup import configure_logging
 from cps_controller.errors import CpsError
-from cps_controller.logsetup import configure_logging
 
 EXIT_OK = 0
 EXIT_FAILED = 1

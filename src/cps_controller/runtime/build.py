@@ -99,7 +99,7 @@ def build_service(
     from cps_controller.canio.contract import Contract
     from cps_controller.canio.port import InputPort, OutputPort
     from cps_controller.core.controller import Controller
-    from cps_controller.valvemap_io import characteristic_from_config
+    from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
 
     contract = Contract.from_config(cfg)
     characteristic = characteristic_from_config(cfg)

@@ -23,14 +23,15 @@ import csv
 import math
 from pathlib import Path
 
-from cps_controller.config import BAR_TO_PA, L_MIN_TO_M3_S, CpsConfig, ValveCharacteristic
+from cps_controller.config import CpsConfig, ValveCharacteristic
 from cps_controller.errors import ValveMapError
-from cps_controller.valvemap import (
+from cps_controller.hydraulics.valve_map import (
     IdealValve,
     MeasuredValveMap,
     ValveCharacteristicModel,
     check_grid,
 )
+from cps_controller.units import BAR_TO_PA, L_MIN_TO_M3_S
 
 __all__ = ["COLUMNS", "characteristic_from_config", "load_valve_map", "read_header"]
 

@@ -14,7 +14,7 @@ PROBES: tuple[str, ...] = (
     "cps_controller.core.controller",
     "cps_controller.canio.port",
     "cps_controller.plant.model",
-    "cps_controller.sim",
+    "cps_controller.sim.lockstep",
 )
 
 

@@ -1,6 +1,6 @@
 """Offline replay over frame batches (numpy): the same run as :class:`OfflineReplay`, faster.
 
-:class:`FastOfflineReplay` takes :class:`~cps_controller.replay.blf_fast.FrameBatch` objects
+:class:`FastOfflineReplay` takes :class:`~cps_controller.replay.blf_batch.FrameBatch` objects
 instead of ``can.Message`` objects and produces the same result, cycle by cycle:
 
 * Frames are classified by kind and ID with array operations; the contract's input groups are
@@ -37,8 +37,7 @@ from cps_controller.canio.batch import REASONS, BatchReceiver, BatchSender, batc
 from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
 from cps_controller.canio.frame import Frame
 from cps_controller.canio.port import InputPort, OutputPort
-from cps_controller.config import KN_TO_N
-from cps_controller.replay.blf_fast import KIND_NAMES, STANDARD, FrameBatch
+from cps_controller.replay.blf_batch import KIND_NAMES, STANDARD, FrameBatch
 from cps_controller.replay.compare import Comparator
 from cps_controller.replay.offline import (
     MAX_STATE_CHANGES,
@@ -49,6 +48,7 @@ from cps_controller.replay.offline import (
     ReplayParts,
     _state_label,
 )
+from cps_controller.units import KN_TO_N
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]

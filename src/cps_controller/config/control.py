@@ -1,34 +1,26 @@
-"""Validated configuration: pydantic models of every parameter file.
+"""The control law's sections of a parameter file: cylinder, valves, supply, joystick, dither,
+time-outs, E2E, the fault policy, transition management and the cycle (Table A1 and ours).
 
-Files use engineering units (bar, cm², l/min, mm, ms, mA, kN); field names carry the unit.
-Each model offers SI accessors (``*_pa``, ``*_m2``, ``*_m3_s``, ``*_s``) that the core and the
-plant read once at construction, never per cycle. Currents stay in mA: that is what valve
-drivers and the CAN contract speak.
-
-All models reject unknown keys and are frozen. Physically wrong values fail at load with the
-field path, the value and what was expected (:class:`~cps_controller.errors.ConfigError`).
-
-Pressures are absolute (bar a): cavitation is an absolute pressure near zero.
+Field names carry the unit; each model's properties give SI. Every model rejects unknown keys
+and is frozen.
 """
 
 from __future__ import annotations
 
-import tomllib
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from cps_controller.errors import ConfigError
-
-BAR_TO_PA = 1.0e5
-CM2_TO_M2 = 1.0e-4
-L_MIN_TO_M3_S = 1.0e-3 / 60.0
-L_TO_M3 = 1.0e-3
-MM_TO_M = 1.0e-3
-MS_TO_S = 1.0e-3
-KN_TO_N = 1.0e3
+from cps_controller.units import (
+    BAR_TO_PA,
+    CM2_TO_M2,
+    KN_TO_N,
+    L_MIN_TO_M3_S,
+    L_TO_M3,
+    MM_TO_M,
+    MS_TO_S,
+)
 
 
 class _Model(BaseModel):
@@ -375,70 +367,6 @@ class TransitionsConfig(_Model):
         return self.force_hysteresis_kn * KN_TO_N
 
 
-class BusConfig(_Model):
-    """Which python-can backend to open."""
-
-    interface: str = Field(default="virtual", min_length=1)
-    channel: str = Field(default="cps", min_length=1)
-    bitrate: int = Field(default=1_000_000, ge=10_000, le=8_000_000)
-    allow_non_loopback: bool = Field(
-        default=False, description="remote: permit a hub address outside 127.0.0.0/8"
-    )
-    reopen_delay_ms: float = Field(default=100.0, gt=0, le=60_000)
-    kwargs: dict[str, Any] = Field(default_factory=dict, description="extra backend arguments")
-
-
-DEFAULT_ROLES: dict[str, str] = {
-    "pressure_a": "CPS_ChamberPressures.PressureA",
-    "pressure_b": "CPS_ChamberPressures.PressureB",
-    "status_a": "CPS_ChamberPressures.StatusA",
-    "status_b": "CPS_ChamberPressures.StatusB",
-    "pressure_s": "CPS_SupplyPressures.PressureS",
-    "pressure_t": "CPS_SupplyPressures.PressureT",
-    "status_s": "CPS_SupplyPressures.StatusS",
-    "status_t": "CPS_SupplyPressures.StatusT",
-    "deflection": "CPS_Joystick.Deflection",
-    "enable": "CPS_Joystick.Enable",
-    "current_pa": "CPS_ValveCurrents.CurrentPA",
-    "current_at": "CPS_ValveCurrents.CurrentAT",
-    "current_pb": "CPS_ValveCurrents.CurrentPB",
-    "current_bt": "CPS_ValveCurrents.CurrentBT",
-    "state": "CPS_Status.State",
-    "fault_flags": "CPS_Status.FaultFlags",
-    "load_force": "CPS_Status.LoadForce",
-    "metering": "CPS_Status.Metering",
-    "overruns": "CPS_Status.Overruns",
-    "position": "CPS_Position.Position",
-    "velocity": "CPS_Position.Velocity",
-}
-
-
-class CanConfig(_Model):
-    """The CAN contract: which DBC, and which message/signal plays which role."""
-
-    dbc_file: Path = Field(
-        default=Path("../dbc/cps.dbc"), description="relative to the config file"
-    )
-    roles: dict[str, str] = Field(default_factory=lambda: dict(DEFAULT_ROLES))
-    status_period_ms: float = Field(default=10.0, gt=0, le=10_000)
-
-    @model_validator(mode="after")
-    def _roles_complete(self) -> CanConfig:
-        unknown = sorted(set(self.roles) - set(DEFAULT_ROLES))
-        if unknown:
-            raise ValueError(f"unknown roles {unknown}; known roles: {sorted(DEFAULT_ROLES)}")
-        for role, target in self.roles.items():
-            if target.count(".") != 1 or target.startswith(".") or target.endswith("."):
-                raise ValueError(f"role {role!r} = {target!r}: expected 'Message.Signal'")
-        return self
-
-    def role(self, name: str) -> tuple[str, str]:
-        """(message name, signal name) for a role, falling back to the default contract."""
-        target = self.roles.get(name, DEFAULT_ROLES[name])
-        message, signal = target.split(".")
-        return message, signal
-
-
 class CycleConfig(_Model):
     """The control cycle."""
 
@@ -452,207 +380,3 @@ class CycleConfig(_Model):
     def period_ns(self) -> int:
         return round(self.period_ms * 1_000_000)
 
-
-class RuntimeConfig(_Model):
-    """Real-time loop settings (used by ``run``; ignored by lockstep simulation and replay)."""
-
-    spin_margin_us: float = Field(default=200.0, ge=0, le=100_000)
-    # Rehearse decode, step and encode this long before each deadline, so that the cycle
-    # finds its code and data in the CPU caches; 0 = off, < one period. The loop then spins up
-    # to this much longer per period (runtime/executor.py).
-    warm_up_us: float = Field(default=150.0, ge=0, le=100_000)
-    late_tolerance_us: float = Field(default=500.0, ge=0, le=1_000_000)
-    safe_after_overruns: int = Field(default=10, ge=1, le=1_000_000, description="consecutive")
-    sched_fifo_priority: int = Field(default=80, ge=0, le=99, description="0 = do not ask")
-    cpu_affinity: list[int] = Field(default_factory=list)
-    lock_memory: bool = True
-    stats_interval_s: float = Field(default=10.0, gt=0, le=86_400)
-
-
-class LoggingConfig(_Model):
-    level: Literal["debug", "info", "warning", "error"] = "info"
-    format: Literal["auto", "console", "json"] = "auto"
-
-
-class PlantConfig(_Model):
-    """Parameters only the simulated excavator uses (the controller never reads these)."""
-
-    mass_kg: float = Field(gt=0, le=1_000_000)
-    viscous_damping_ns_mm: float = Field(ge=0, le=1_000_000, description="d_v")
-    bulk_modulus_bar: float = Field(gt=0, le=100_000, description="E")
-    valve_hysteresis_ma: float = Field(default=80.0, ge=0, le=1000, description="full width")
-    driver_timeout_ms: float = Field(default=20.0, gt=0, le=10_000)
-    cavitation_pressure_bar: float = Field(default=0.05, ge=0, le=5)
-    orifice_regularisation_bar: float = Field(default=0.2, gt=0, le=50, description="Gamma")
-    sensor_noise_bar: float = Field(default=0.0, ge=0, le=50, description="1 sigma")
-    sensor_offset_bar: float = Field(default=0.0, ge=-50, le=50)
-    seed: int = Field(default=1, ge=0)
-    integration_substeps: int = Field(default=6, ge=1, le=1000, description="per 1.5 ms cycle")
-
-    @property
-    def viscous_damping_ns_m(self) -> float:
-        return self.viscous_damping_ns_mm * 1000.0
-
-    @property
-    def bulk_modulus_pa(self) -> float:
-        return self.bulk_modulus_bar * BAR_TO_PA
-
-
-class CpsConfig(_Model):
-    """One parameter file: everything the controller (and, in simulation, the plant) needs."""
-
-    name: str = Field(default="unnamed", min_length=1)
-    cylinder: CylinderConfig
-    valves: ValvesConfig
-    supply: SupplyConfig
-    joystick: JoystickConfig
-    dither: DitherConfig = Field(default_factory=DitherConfig)
-    timeouts: TimeoutsConfig = Field(default_factory=TimeoutsConfig)
-    e2e: E2EConfig = Field(default_factory=E2EConfig)
-    faults: FaultsConfig = Field(default_factory=FaultsConfig)
-    transitions: TransitionsConfig = Field(default_factory=TransitionsConfig)
-    bus: BusConfig = Field(default_factory=BusConfig)
-    can: CanConfig = Field(default_factory=CanConfig)
-    cycle: CycleConfig = Field(default_factory=CycleConfig)
-    runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
-    logging: LoggingConfig = Field(default_factory=LoggingConfig)
-    plant: PlantConfig | None = None
-    base_dir: Path = Field(default=Path("."), exclude=True, description="set by the loader")
-
-    @model_validator(mode="after")
-    def _cross_checks(self) -> CpsConfig:
-        period_s = self.cycle.period_s
-        if self.dither.enabled:
-            cycles = dither_period_cycles(self.dither.frequency_hz, period_s)
-            if cycles < 4:
-                raise ValueError(
-                    f"dither.frequency_hz = {self.dither.frequency_hz}: at cycle.period_ms = "
-                    f"{self.cycle.period_ms} the cycle can represent at most "
-                    f"{1.0 / (4.0 * period_s):.1f} Hz (4 samples per period)"
-                )
-            span_ma = self.valves.max_current_ma - self.valves.opening_current_ma
-            if self.dither.amplitude_ma > 0.5 * span_ma:
-                raise ValueError(
-                    f"dither.amplitude_ma = {self.dither.amplitude_ma} exceeds half the "
-                    f"proportional range ({0.5 * span_ma:.0f} mA)"
-                )
-        if self.runtime.warm_up_us * 1e-3 >= self.cycle.period_ms:
-            raise ValueError(
-                f"runtime.warm_up_us = {self.runtime.warm_up_us} must be shorter than one cycle "
-                f"({self.cycle.period_ms * 1e3:g} us)"
-            )
-        for field in ("joystick_ms", "chamber_pressures_ms", "supply_pressures_ms", "position_ms"):
-            timeout_ms = getattr(self.timeouts, field)
-            if timeout_ms < self.cycle.period_ms:
-                raise ValueError(
-                    f"timeouts.{field} = {timeout_ms} is shorter than one cycle "
-                    f"({self.cycle.period_ms} ms)"
-                )
-        transitions = self.transitions
-        if transitions.enabled and transitions.crossover_ms > transitions.min_dwell_ms:
-            raise ValueError(
-                f"transitions.crossover_ms = {self.transitions.crossover_ms} must not exceed "
-                f"transitions.min_dwell_ms = {self.transitions.min_dwell_ms}"
-            )
-        if self.faults.pressure_max_bar <= self.supply.supply_pressure_bar:
-            raise ValueError(
-                f"faults.pressure_max_bar = {self.faults.pressure_max_bar} must be above "
-                f"supply.supply_pressure_bar = {self.supply.supply_pressure_bar}"
-            )
-        return self
-
-    def resolve_path(self, path: Path) -> Path:
-        """A path from the file, resolved relative to the file's folder."""
-        return path if path.is_absolute() else (self.base_dir / path).resolve()
-
-    @property
-    def dbc_path(self) -> Path:
-        return self.resolve_path(self.can.dbc_file)
-
-    @property
-    def valve_map_path(self) -> Path | None:
-        return None if self.valves.map_file is None else self.resolve_path(self.valves.map_file)
-
-
-def dither_period_cycles(frequency_hz: float, period_s: float) -> int:
-    """Dither period as a whole number of control cycles (>= 1)."""
-    return max(1, round(1.0 / (frequency_hz * period_s)))
-
-
-# --- loading ------------------------------------------------------------------------------------
-
-
-def parse_override(text: str) -> tuple[list[str], Any]:
-    """Split ``a.b.c=value`` into a key path and a TOML-typed value (bare words are strings)."""
-    key, sep, raw = text.partition("=")
-    key = key.strip()
-    if not sep or not key or any(not part for part in key.split(".")):
-        raise ConfigError(
-            f"--set {text!r}: expected key.path=value, for example cycle.period_ms=1.5"
-        )
-    raw = raw.strip()
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return key.split("."), value
-
-
-def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Return a copy of ``data`` with each ``key.path=value`` override set."""
-    result: dict[str, Any] = _deep_copy(data)
-    for text in overrides:
-        path, value = parse_override(text)
-        node = result
-        for part in path[:-1]:
-            child = node.setdefault(part, {})
-            if not isinstance(child, dict):
-                raise ConfigError(f"--set {text!r}: {part!r} is a value, not a section")
-            node = child
-        node[path[-1]] = value
-    return result
-
-
-def _deep_copy(data: dict[str, Any]) -> dict[str, Any]:
-    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in data.items()}
-
-
-def format_validation_error(source: str, err: ValidationError) -> str:
-    """One line per problem: ``source: field.path = value: what was expected``."""
-    lines = []
-    for item in err.errors():
-        where = ".".join(str(p) for p in item["loc"]) or "(top level)"
-        value = item.get("input")
-        shown = "" if isinstance(value, dict) else f" = {value!r}"
-        message = item["msg"].removeprefix("Value error, ")
-        lines.append(f"{source}: {where}{shown}: {message}")
-    return "\n".join(lines)
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    """Read a TOML file, wrapping every failure in ConfigError naming the file."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read: {err.strerror or err}") from err
-    except UnicodeDecodeError as err:
-        raise ConfigError(f"{path}: not UTF-8 text: {err}") from err
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from err
-
-
-def config_from_dict(data: dict[str, Any], source: str, base_dir: Path) -> CpsConfig:
-    """Validate a parsed parameter dictionary."""
-    try:
-        return CpsConfig.model_validate({**data, "base_dir": base_dir})
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(source, err)) from err
-
-
-def load_config(path: Path | str, overrides: list[str] | None = None) -> CpsConfig:
-    """Load, override and validate a parameter file; relative paths resolve against its folder."""
-    path = Path(path)
-    data = apply_overrides(read_toml(path), overrides or [])
-    return config_from_dict(data, str(path), path.resolve().parent)

@@ -1,8 +1,8 @@
 """A run's faults sorted by where they act: in the plant, on the bus, at the operator.
 
-:func:`build_plan` turns parsed :class:`~cps_controller.faults.spec.FaultSpec` s into the
-plant node's :class:`~cps_controller.plant.faults.PlantFaults`, the bus's
-:class:`~cps_controller.faults.bus.BusFaults` and the operator's joystick loss. Set-up only.
+:func:`build_plan` turns parsed :class:`~cps_controller.sim.injection.spec.FaultSpec` s into the
+plant node's :class:`~cps_controller.plant.machine_faults.PlantFaults`, the bus's
+:class:`~cps_controller.sim.injection.bus.BusFaults` and the operator's joystick loss. Set-up only.
 """
 
 from __future__ import annotations
@@ -12,16 +12,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from cps_controller.canio.contract import Contract
-from cps_controller.config import BAR_TO_PA
-from cps_controller.faults.bus import BusFaults
-from cps_controller.faults.spec import (
+from cps_controller.plant.machine_faults import PlantFaults, SensorFault, SupplyCollapse, ValveStuck
+from cps_controller.sim.injection.bus import BusFaults
+from cps_controller.sim.injection.spec import (
     JOYSTICK_LOSS,
     SENSOR,
     SUPPLY_COLLAPSE,
     VALVE,
     FaultSpec,
 )
-from cps_controller.plant.faults import PlantFaults, SensorFault, SupplyCollapse, ValveStuck
+from cps_controller.units import BAR_TO_PA
 
 
 @dataclass(slots=True)

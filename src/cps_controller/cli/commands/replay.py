@@ -16,11 +16,11 @@ import json
 import sys
 from pathlib import Path
 
+from cps_controller.cli.progress import ProgressBar
 from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
-from cps_controller.progress import ProgressBar
-from cps_controller.replay.blf_fast import BlfBatchSource, open_blf_batches
-from cps_controller.replay.fast import DISCARD, FastOfflineReplay, fast_path_unavailable
+from cps_controller.replay.batched import DISCARD, FastOfflineReplay, fast_path_unavailable
+from cps_controller.replay.blf_batch import BlfBatchSource, open_blf_batches
 from cps_controller.replay.offline import DEFAULT_MAX_GAP_S, OfflineReplay, OfflineResult
 from cps_controller.replay.parts import build_parts
 from cps_controller.replay.playback import Player, parse_filter

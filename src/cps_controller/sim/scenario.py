@@ -15,9 +15,6 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from cps_controller.config import (
-    BAR_TO_PA,
-    KN_TO_N,
-    MM_TO_M,
     CpsConfig,
     apply_overrides,
     format_validation_error,
@@ -26,6 +23,7 @@ from cps_controller.config import (
 )
 from cps_controller.errors import ConfigError, ScenarioError
 from cps_controller.plant.loads import Breakpoint, GravityLoad, RampProfile
+from cps_controller.units import BAR_TO_PA, KN_TO_N, MM_TO_M
 
 
 class _Model(BaseModel):
@@ -156,7 +154,8 @@ class Scenario(_Model):
     load: LoadProfile = Field(default_factory=LoadProfile)
     events: list[Event] = Field(default_factory=list)
     faults: list[str] = Field(
-        default_factory=list, description="fault specs, grammar of cps_controller.faults.spec"
+        default_factory=list,
+        description="fault specs, grammar of cps_controller.sim.injection.spec",
     )
     overrides: list[str] = Field(default_factory=list)
     source_path: Path = Field(default=Path("."), exclude=True, description="set by the loader")

@@ -19,9 +19,9 @@ import structlog
 
 from cps_controller.config import CpsConfig, load_config
 from cps_controller.errors import CpsError
+from cps_controller.runtime.build import build_service
 from cps_controller.runtime.rtsetup import RealtimeSession
 from cps_controller.runtime.stats import CHANNELS, CycleStats
-from cps_controller.runtime.wiring import build_service
 
 log = structlog.get_logger("cps_controller.run")
 

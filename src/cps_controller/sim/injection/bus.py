@@ -23,7 +23,7 @@ import can
 from cps_controller.canio import e2e
 from cps_controller.canio.contract import Contract
 from cps_controller.canio.frame import Frame
-from cps_controller.faults.spec import DROP, E2E, SEND_ERROR, FaultSpec
+from cps_controller.sim.injection.spec import DROP, E2E, SEND_ERROR, FaultSpec
 
 _EPS_S = 1e-9
 

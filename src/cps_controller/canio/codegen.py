@@ -166,5 +166,5 @@ def compile_decoder(
 def _build(name: str, lines: list[str]) -> Compiled:
     source = "\n".join(lines) + "\n"
     namespace: dict[str, Any] = {}
-    exec(compile(source, f"<cps_controller.canio.compiled {name}>", "exec"), {}, namespace)
+    exec(compile(source, f"<cps_controller.canio.codegen {name}>", "exec"), {}, namespace)
     return Compiled(namespace[name], source)

@@ -19,10 +19,10 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from cps_controller.buildinfo import build_kind, compiled_modules
+from cps_controller.cli.buildinfo import build_kind, compiled_modules
 from cps_controller.config import load_config
+from cps_controller.runtime.build import LoopSettings
 from cps_controller.runtime.rtsetup import CPU_DMA_LATENCY_PATH
-from cps_controller.runtime.wiring import LoopSettings
 
 ARPHRD_CAN = 280  # /sys/class/net/<if>/type of a CAN interface (linux/if_arp.h)
 

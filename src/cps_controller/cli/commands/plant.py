@@ -29,17 +29,17 @@ import structlog
 
 from cps_controller.canio.buses import open_bus
 from cps_controller.canio.contract import Accepted, Contract
-from cps_controller.commands.run import add_bus_arguments, with_bus
+from cps_controller.cli.commands.run import add_bus_arguments, with_bus
 from cps_controller.config import CpsConfig, load_config
 from cps_controller.core.types import ControlState
 from cps_controller.errors import ScenarioError
-from cps_controller.plant.build import Machine, build_machine
-from cps_controller.plant.scenario import Scenario, load_scenario
+from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
 from cps_controller.resources import data_root
+from cps_controller.runtime.build import make_executor
 from cps_controller.runtime.executor import Tick
 from cps_controller.runtime.rtsetup import RealtimeSession
-from cps_controller.runtime.wiring import make_executor
-from cps_controller.valvemap_io import characteristic_from_config
+from cps_controller.sim.machine import Machine, build_machine
+from cps_controller.sim.scenario import Scenario, load_scenario
 
 log = structlog.get_logger("cps_controller.plant")
 

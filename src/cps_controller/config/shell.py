@@ -1,0 +1,123 @@
+"""The shell's and the simulator's sections of a parameter file: the bus, the CAN contract's
+role mapping, the real-time loop, logging, and the simulated machine (``[plant]``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, model_validator
+
+from cps_controller.config.control import _Model
+from cps_controller.units import BAR_TO_PA
+
+
+class BusConfig(_Model):
+    """Which python-can backend to open."""
+
+    interface: str = Field(default="virtual", min_length=1)
+    channel: str = Field(default="cps", min_length=1)
+    bitrate: int = Field(default=1_000_000, ge=10_000, le=8_000_000)
+    allow_non_loopback: bool = Field(
+        default=False, description="remote: permit a hub address outside 127.0.0.0/8"
+    )
+    reopen_delay_ms: float = Field(default=100.0, gt=0, le=60_000)
+    kwargs: dict[str, Any] = Field(default_factory=dict, description="extra backend arguments")
+
+
+DEFAULT_ROLES: dict[str, str] = {
+    "pressure_a": "CPS_ChamberPressures.PressureA",
+    "pressure_b": "CPS_ChamberPressures.PressureB",
+    "status_a": "CPS_ChamberPressures.StatusA",
+    "status_b": "CPS_ChamberPressures.StatusB",
+    "pressure_s": "CPS_SupplyPressures.PressureS",
+    "pressure_t": "CPS_SupplyPressures.PressureT",
+    "status_s": "CPS_SupplyPressures.StatusS",
+    "status_t": "CPS_SupplyPressures.StatusT",
+    "deflection": "CPS_Joystick.Deflection",
+    "enable": "CPS_Joystick.Enable",
+    "current_pa": "CPS_ValveCurrents.CurrentPA",
+    "current_at": "CPS_ValveCurrents.CurrentAT",
+    "current_pb": "CPS_ValveCurrents.CurrentPB",
+    "current_bt": "CPS_ValveCurrents.CurrentBT",
+    "state": "CPS_Status.State",
+    "fault_flags": "CPS_Status.FaultFlags",
+    "load_force": "CPS_Status.LoadForce",
+    "metering": "CPS_Status.Metering",
+    "overruns": "CPS_Status.Overruns",
+    "position": "CPS_Position.Position",
+    "velocity": "CPS_Position.Velocity",
+}
+
+
+class CanConfig(_Model):
+    """The CAN contract: which DBC, and which message/signal plays which role."""
+
+    dbc_file: Path = Field(
+        default=Path("../dbc/cps.dbc"), description="relative to the config file"
+    )
+    roles: dict[str, str] = Field(default_factory=lambda: dict(DEFAULT_ROLES))
+    status_period_ms: float = Field(default=10.0, gt=0, le=10_000)
+
+    @model_validator(mode="after")
+    def _roles_complete(self) -> CanConfig:
+        unknown = sorted(set(self.roles) - set(DEFAULT_ROLES))
+        if unknown:
+            raise ValueError(f"unknown roles {unknown}; known roles: {sorted(DEFAULT_ROLES)}")
+        for role, target in self.roles.items():
+            if target.count(".") != 1 or target.startswith(".") or target.endswith("."):
+                raise ValueError(f"role {role!r} = {target!r}: expected 'Message.Signal'")
+        return self
+
+    def role(self, name: str) -> tuple[str, str]:
+        """(message name, signal name) for a role, falling back to the default contract."""
+        target = self.roles.get(name, DEFAULT_ROLES[name])
+        message, signal = target.split(".")
+        return message, signal
+
+
+class RuntimeConfig(_Model):
+    """Real-time loop settings (used by ``run``; ignored by lockstep simulation and replay)."""
+
+    spin_margin_us: float = Field(default=200.0, ge=0, le=100_000)
+    # Rehearse decode, step and encode this long before each deadline, so that the cycle
+    # finds its code and data in the CPU caches; 0 = off, < one period. The loop then spins up
+    # to this much longer per period (runtime/executor.py).
+    warm_up_us: float = Field(default=150.0, ge=0, le=100_000)
+    late_tolerance_us: float = Field(default=500.0, ge=0, le=1_000_000)
+    safe_after_overruns: int = Field(default=10, ge=1, le=1_000_000, description="consecutive")
+    sched_fifo_priority: int = Field(default=80, ge=0, le=99, description="0 = do not ask")
+    cpu_affinity: list[int] = Field(default_factory=list)
+    lock_memory: bool = True
+    stats_interval_s: float = Field(default=10.0, gt=0, le=86_400)
+
+
+class LoggingConfig(_Model):
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    format: Literal["auto", "console", "json"] = "auto"
+
+
+class PlantConfig(_Model):
+    """Parameters only the simulated excavator uses (the controller never reads these)."""
+
+    mass_kg: float = Field(gt=0, le=1_000_000)
+    viscous_damping_ns_mm: float = Field(ge=0, le=1_000_000, description="d_v")
+    bulk_modulus_bar: float = Field(gt=0, le=100_000, description="E")
+    valve_hysteresis_ma: float = Field(default=80.0, ge=0, le=1000, description="full width")
+    driver_timeout_ms: float = Field(default=20.0, gt=0, le=10_000)
+    cavitation_pressure_bar: float = Field(default=0.05, ge=0, le=5)
+    orifice_regularisation_bar: float = Field(default=0.2, gt=0, le=50, description="Gamma")
+    sensor_noise_bar: float = Field(default=0.0, ge=0, le=50, description="1 sigma")
+    sensor_offset_bar: float = Field(default=0.0, ge=-50, le=50)
+    seed: int = Field(default=1, ge=0)
+    integration_substeps: int = Field(default=6, ge=1, le=1000, description="per 1.5 ms cycle")
+
+    @property
+    def viscous_damping_ns_m(self) -> float:
+        return self.viscous_damping_ns_mm * 1000.0
+
+    @property
+    def bulk_modulus_pa(self) -> float:
+        return self.bulk_modulus_bar * BAR_TO_PA
+
