@@ -161,7 +161,8 @@ def _random_frame(rng: random.Random, contract_ids: list[int]) -> can.Message:
 
 def _valid_frames(rng: random.Random, cycles: int) -> list[tuple[float, can.Message]]:
     """Real contract frames from a short run, some of them bit-flipped, in cycle order."""
-    from cps_controller.sim.lockstep import load_run, run_lockstep
+    from cps_controller.sim.lockstep import run_lockstep
+    from cps_controller.sim.runs import load_run
 
     scenario, cfg = load_run("compressive", [f"scenario.duration_s={cycles * 1.5e-3}"])
     frames = run_lockstep(scenario, cfg).frames
@@ -189,7 +190,7 @@ def port_corpus(folder: Path) -> dict[str, Any]:
     results: dict[str, Any] = {}
     for seed in range(40):
         rng = random.Random(seed)
-        port = InputPort(contract, cfg)
+        port = InputPort(contract)
         snapshots = []
         for cycle in range(30):
             for _ in range(rng.randrange(6)):
@@ -199,7 +200,7 @@ def port_corpus(folder: Path) -> dict[str, Any]:
                                      "inputs_sha256": _digest(snapshots),
                                      "last_inputs": snapshots[-1]}
     rng = random.Random(1234)
-    port = InputPort(contract, cfg)
+    port = InputPort(contract)
     snapshots = []
     frames = _valid_frames(rng, 400)
     cycle = 0

@@ -155,7 +155,8 @@ def wait_exit(proc: Proc, timeout_s: float) -> int:
 
 
 def lockstep_states() -> list[str]:
-    from cps_controller.sim.lockstep import load_run, run_lockstep
+    from cps_controller.sim.lockstep import run_lockstep
+    from cps_controller.sim.runs import load_run
 
     scenario, cfg = load_run(SCENARIO, BENCH_SET)
     states: list[str] = run_lockstep(scenario, cfg, record_frames=False).summary[

@@ -18,7 +18,7 @@ SUPPLY = {"pressure_s": 200.0, "pressure_t": 20.0, "status_s": 0, "status_t": 0}
 
 @pytest.fixture
 def port(contract: Contract, cfg: CpsConfig) -> InputPort:
-    return InputPort(contract, cfg)
+    return InputPort(contract)
 
 
 def test_snapshot_before_any_frame_has_infinite_ages_and_nan_pressures(port: InputPort) -> None:

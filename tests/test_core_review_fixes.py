@@ -15,7 +15,7 @@ from cps_controller.config import CpsConfig
 from cps_controller.core.flags import ALL
 from cps_controller.core.metering import Meter
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs, SensorStatus
-from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
+from cps_controller.cycle.parts import characteristic_from_config
 from test_core_support import (
     A_P,
     A_R,

@@ -10,7 +10,7 @@ from cps_controller.config import CpsConfig, config_from_dict
 from cps_controller.core.controller import Controller
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.types import Inputs, SensorStatus
-from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
+from cps_controller.cycle.parts import characteristic_from_config
 from cps_controller.units import BAR_TO_PA
 
 REPO = Path(__file__).resolve().parent.parent

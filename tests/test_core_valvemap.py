@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cps_controller.cycle.parts import characteristic_from_config
 from cps_controller.errors import ValveMapError
 from cps_controller.hydraulics.orifice import orifice_root, orifice_root_regularised
 from cps_controller.hydraulics.valve_map import (
@@ -16,7 +17,7 @@ from cps_controller.hydraulics.valve_map import (
     MeasuredValveMap,
     ValveCharacteristicModel,
 )
-from cps_controller.hydraulics.valve_map_csv import characteristic_from_config, load_valve_map
+from cps_controller.hydraulics.valve_map_csv import load_valve_map
 from test_core_support import MAP_PATH, make_config
 
 P_N = 5e5

@@ -13,9 +13,9 @@ import can
 import pytest
 
 from cps_controller.canio.contract import Contract
-from cps_controller.cli.commands.plant import LivePlant
-from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
+from cps_controller.cycle.parts import characteristic_from_config
 from cps_controller.runtime.executor import Tick
+from cps_controller.sim.live_plant import LivePlant
 from cps_controller.sim.machine import build_machine
 from cps_controller.sim.scenario import load_scenario
 

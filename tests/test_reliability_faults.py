@@ -16,7 +16,8 @@ import pytest
 
 from cps_controller.canio.contract import Accepted, Contract
 from cps_controller.core.types import ControlState, FaultFlag
-from cps_controller.sim.lockstep import SimulationResult, load_run, run_lockstep
+from cps_controller.sim.lockstep import SimulationResult, run_lockstep
+from cps_controller.sim.runs import load_run
 
 T_FAULT_S = 1.5
 BASE = ("scenario.duration_s=2.2", "scenario.events=[]")

@@ -23,7 +23,8 @@ from cps_controller.errors import ConfigError, LogFileError, ScenarioError, Valv
 from cps_controller.hydraulics.valve_map_csv import load_valve_map
 from cps_controller.replay.sources import open_log
 from cps_controller.sim.injection.spec import parse_fault
-from cps_controller.sim.lockstep import load_run, run_lockstep
+from cps_controller.sim.lockstep import run_lockstep
+from cps_controller.sim.runs import load_run
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_simulation.toml"
@@ -58,7 +59,7 @@ def frames(draw: st.DrawFn) -> can.Message:
 def test_the_input_port_takes_any_frame_and_counts_every_one(batch: list[can.Message]) -> None:
     """InputPort.feed never raises, snapshot always works, and accepted plus rejected plus
     foreign counts add up to the frames fed."""
-    port = InputPort(CONTRACT, CFG)
+    port = InputPort(CONTRACT)
     for k, msg in enumerate(batch):
         port.feed(msg, k * 1.5e-3)
     port.snapshot(len(batch), len(batch) * 1.5e-3)

@@ -20,8 +20,8 @@ from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs
 from cps_controller.cycle.invariants import InvariantChecker
 from cps_controller.errors import InvariantViolation
+from cps_controller.replay.build import build_parts
 from cps_controller.replay.offline import OfflineReplay
-from cps_controller.replay.parts import build_parts
 from cps_controller.replay.sources import open_log
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -218,17 +218,17 @@ class EnergisesClosedValve:
         return StepResult(result.state, out, result.events)
 
 
-@pytest.mark.skipif(is_compiled("cps_controller.sim.lockstep"),
-                    reason="replaces Controller inside sim, which the compiled build compiles")
+@pytest.mark.skipif(is_compiled("cps_controller.cycle.parts"),
+                    reason="replaces Controller inside cycle.parts, compiled in this build")
 def test_simulate_exits_1_and_flags_the_summary_on_a_violation(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """simulate with a controller that breaks Table 1 exits 1; the summary lists the
     INVARIANT_VIOLATION flag and the rule."""
     import json
 
-    import cps_controller.sim.lockstep as sim
+    import cps_controller.cycle.parts as parts
 
-    monkeypatch.setattr(sim, "Controller", EnergisesClosedValve)
+    monkeypatch.setattr(parts, "Controller", EnergisesClosedValve)
     status = main(["simulate", "joystick_loss", "--set", "scenario.duration_s=1.0",
                    "--out", str(tmp_path), "--no-figure"])
     assert status == 1
@@ -286,7 +286,7 @@ def test_replay_of_a_golden_log_checks_every_cycle_without_violation() -> None:
 def test_replay_counts_violations_and_strict_mode_raises() -> None:
     """A broken controller in replay: violations counted and warned; strict raises."""
     cfg = load_config(CONFIG)
-    from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
+    from cps_controller.cycle.parts import characteristic_from_config
 
     broken = EnergisesClosedValve(cfg, characteristic_from_config(cfg))
     for strict in (False, True):

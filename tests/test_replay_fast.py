@@ -31,8 +31,8 @@ from cps_controller.replay.blf_batch import (
     concat_batches,
     open_blf_batches,
 )
+from cps_controller.replay.build import build_parts
 from cps_controller.replay.offline import OfflineReplay, ReplayParts, frame_kind
-from cps_controller.replay.parts import build_parts
 from cps_controller.replay.sources import open_log
 from cps_controller.replay.writers import open_writer
 from test_replay_offline import record_log, stand_in_parts

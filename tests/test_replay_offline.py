@@ -64,7 +64,7 @@ def config() -> CpsConfig:
 
 def stand_in_parts(cfg: CpsConfig, gain_ma: float = 8.0) -> ReplayParts:
     contract = Contract.from_config(cfg)
-    port = InputPort(contract, cfg)
+    port = InputPort(contract)
     ids = {int(contract.message(g).frame_id): (g, str(contract.message(g).name))
            for g in contract.groups}
 
@@ -87,7 +87,7 @@ def record_log(path: Path, cfg: CpsConfig, cycles: int = 400, gain_ma: float = 8
     """Write a lockstep-style log with sensors, joystick and the stand-in's outputs."""
     contract = Contract.from_config(cfg)
     senders = {g: contract.sender(g) for g in ("chamber", "supply", "joystick", "position")}
-    port = InputPort(contract, cfg)
+    port = InputPort(contract)
     out = OutputPort(contract)
     ctrl = StandInController(gain_ma)
     state = ctrl.initial_state()

@@ -22,7 +22,8 @@ from cps_controller.runtime.clock import SimulatedClock
 from cps_controller.runtime.executor import CyclicExecutor, Tick
 from cps_controller.runtime.service import WARM_UP_GUARD_NS
 from cps_controller.runtime.stats import CycleStats
-from cps_controller.sim.lockstep import load_run, run_lockstep
+from cps_controller.sim.lockstep import run_lockstep
+from cps_controller.sim.runs import load_run
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 PERIOD_NS = 1_500_000

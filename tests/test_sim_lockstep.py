@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from cps_controller.sim.lockstep import Lockstep, load_run
+from cps_controller.sim.lockstep import Lockstep
+from cps_controller.sim.runs import load_run
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,9 @@ import pytest
 
 from cps_controller.canio.contract import Accepted, Contract
 from cps_controller.cli.main import main
-from cps_controller.sim.lockstep import SimulationResult, load_run, run_lockstep, write_outputs
+from cps_controller.sim.lockstep import SimulationResult, run_lockstep
+from cps_controller.sim.report import write_outputs
+from cps_controller.sim.runs import load_run
 
 BRAKING = {"II", "IV"}
 

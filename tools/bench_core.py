@@ -30,7 +30,7 @@ from cps_controller.cli.buildinfo import build_kind
 from cps_controller.config import config_from_dict
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import Inputs
-from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
+from cps_controller.cycle.parts import characteristic_from_config
 
 REPO = Path(__file__).resolve().parent.parent
 TABLE_A1A: dict[str, Any] = {
@@ -93,7 +93,7 @@ RECORDED_SCENARIOS = {
 def recorded_inputs(characteristic: str, steps: int) -> tuple[Any, list[list[Inputs]]]:
     """(config, runs): each run's Inputs (see the module docstring), repeated to ``steps``."""
     from bench_simulate import record_inputs  # tools/ is on sys.path when run as a script
-    from cps_controller.sim.lockstep import load_run
+    from cps_controller.sim.runs import load_run
 
     runs: list[list[Inputs]] = []
     cfg: Any = None

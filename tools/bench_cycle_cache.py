@@ -64,7 +64,8 @@ def recorded_cycles(scenario: str, cycles: int, period_s: float) -> list[list[An
     """The machine-side frames of a lockstep run, grouped by the cycle they arrive in."""
     from bench_timing import BENCH_SET
     from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
-    from cps_controller.sim.lockstep import load_run, run_lockstep
+    from cps_controller.sim.lockstep import run_lockstep
+    from cps_controller.sim.runs import load_run
 
     run_scenario, cfg = load_run(scenario, [f"scenario.duration_s={cycles * period_s + 1.0}",
                                             *BENCH_SET])
@@ -82,13 +83,12 @@ def recorded_cycles(scenario: str, cycles: int, period_s: float) -> list[list[An
 
 def run_mode(mode: str, per_cycle: list[list[Any]], gap_ns: int, scenario: str) -> dict[str, Any]:
     from bench_timing import BENCH_SET
-    from cps_controller.cli.commands.plant import resolve_scenario
     from cps_controller.config import load_config
     from cps_controller.runtime.build import build_service
     from cps_controller.runtime.stats import PHASES, summarise_ns
-    from cps_controller.sim.scenario import load_scenario
+    from cps_controller.sim.scenario import find_scenario, load_scenario
 
-    config = load_scenario(resolve_scenario(scenario)).config_path
+    config = load_scenario(find_scenario(scenario)).config_path
     cfg = load_config(config, BENCH_SET)
     feed = CycleFeed()
     service = build_service(cfg, bus=feed, environ={})

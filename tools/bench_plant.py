@@ -35,7 +35,7 @@ SEQUENCE: list[tuple[float, Currents]] = [
 
 def characteristic(cfg: CpsConfig) -> tuple[ValveCharacteristicModel, str]:
     try:
-        from cps_controller.hydraulics.valve_map_csv import characteristic_from_config  # type: ignore[import-not-found,unused-ignore]
+        from cps_controller.cycle.parts import characteristic_from_config
 
         return characteristic_from_config(cfg), str(cfg.valves.characteristic)
     except (ImportError, CpsError):  # no map support yet: fall back to the ideal law

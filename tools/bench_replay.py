@@ -30,8 +30,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 from cps_controller.config import load_config  # noqa: E402
 from cps_controller.replay.batched import FastOfflineReplay, fast_path_unavailable  # noqa: E402
 from cps_controller.replay.blf_batch import open_blf_batches  # noqa: E402
+from cps_controller.replay.build import build_parts  # noqa: E402
 from cps_controller.replay.offline import OfflineReplay  # noqa: E402
-from cps_controller.replay.parts import build_parts  # noqa: E402
 from cps_controller.replay.sources import open_log  # noqa: E402
 from cps_controller.replay.writers import open_writer  # noqa: E402
 from test_replay_offline import record_log, stand_in_parts  # noqa: E402

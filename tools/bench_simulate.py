@@ -35,9 +35,10 @@ from cps_controller.canio.port import InputPort
 from cps_controller.cli.buildinfo import build_kind
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import Inputs
-from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
-from cps_controller.sim.lockstep import load_run, run_lockstep
+from cps_controller.cycle.parts import characteristic_from_config
+from cps_controller.sim.lockstep import run_lockstep
 from cps_controller.sim.machine import build_machine
+from cps_controller.sim.runs import load_run
 
 
 def plant_only_us(scenario: Any, cfg: Any, currents: list[tuple[float, float, float, float]],
@@ -82,7 +83,7 @@ def record_inputs(scenario: Any, cfg: Any) -> list[Inputs]:
     """The controller's Inputs of one run, re-derived from the run's frames by a fresh port."""
     result = run_lockstep(scenario, cfg)
     contract = Contract.from_config(cfg)
-    port = InputPort(contract, cfg)
+    port = InputPort(contract)
     period_ns = cfg.cycle.period_ns
     inputs: list[Inputs] = []
     frames = iter(result.frames)

@@ -159,7 +159,8 @@ def record_stream(scenario_name: str, cycles: int, path: Path) -> None:
     import can
 
     from cps_controller.canio.contract import OUTPUT_GROUPS, Contract
-    from cps_controller.sim.lockstep import load_run, run_lockstep
+    from cps_controller.sim.lockstep import run_lockstep
+    from cps_controller.sim.runs import load_run
 
     duration_s = cycles * 0.0015 + 2.0
     scenario, cfg = load_run(scenario_name, [
@@ -342,11 +343,10 @@ def phase_summary(samples: npt.NDArray[np.int64]) -> dict[str, Any]:
 
 
 def benchmark(args: argparse.Namespace) -> dict[str, Any]:
-    from cps_controller.cli.commands.plant import resolve_scenario
     from cps_controller.config import load_config
-    from cps_controller.sim.scenario import load_scenario
+    from cps_controller.sim.scenario import find_scenario, load_scenario
 
-    scenario = load_scenario(resolve_scenario(args.scenario))
+    scenario = load_scenario(find_scenario(args.scenario))
     config = scenario.config_path
     cfg = load_config(config)
     period_ns = cfg.cycle.period_ns

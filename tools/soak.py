@@ -37,7 +37,8 @@ from pathlib import Path
 from typing import Any
 
 from cps_controller.core.types import FaultFlag
-from cps_controller.sim.lockstep import Lockstep, load_run
+from cps_controller.sim.lockstep import Lockstep
+from cps_controller.sim.runs import load_run
 
 MM_S = 1e-3
 KN = 1e3

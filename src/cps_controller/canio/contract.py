@@ -460,7 +460,6 @@ class Contract:
                 )
             by_id[codec.frame_id] = group
         self._group_by_id = by_id
-        self._all_codecs = codecs
         self.timeouts_s: dict[str, float] = {
             group: _default_timeout_s(codec) for group, codec in self._group_codec.items()
         }
@@ -544,20 +543,6 @@ class Contract:
     def group_of(self, arbitration_id: int) -> str | None:
         """The group whose message has this 11-bit ID, or None."""
         return self._group_by_id.get(arbitration_id)
-
-    def all_messages(self) -> tuple[MessageCodec, ...]:
-        """Every message of the DBC, precompiled where supported (for bus-load tools)."""
-        result = []
-        for message in self._database.messages:
-            name = str(message.name)
-            if name in self._all_codecs:
-                result.append(self._all_codecs[name])
-            else:
-                try:
-                    result.append(build_message(message))
-                except ContractError:
-                    continue
-        return tuple(result)
 
     # --- codecs -----------------------------------------------------------------------------
 

@@ -21,12 +21,9 @@ from cps_controller.canio.contract import (
     Rejected,
     RejectReason,
 )
-from cps_controller.config import CpsConfig
 from cps_controller.core.types import INF, Inputs, Outputs, SensorStatus
 from cps_controller.errors import ContractError
 from cps_controller.units import BAR_TO_PA, KN_TO_N
-
-_INPUT_GROUPS: tuple[str, ...] = ("joystick", "chamber", "supply")
 
 
 @dataclass(slots=True)
@@ -74,9 +71,8 @@ class InputPort:
     ``own_output``.
     """
 
-    def __init__(self, contract: Contract, cfg: CpsConfig | None = None) -> None:
+    def __init__(self, contract: Contract) -> None:
         self.contract = contract
-        self.cfg = cfg
         self.counters = PortCounters()
         self._receivers: dict[int, FrameReceiver] = {}
         self._own_ids: set[int] = set()
@@ -141,12 +137,6 @@ class InputPort:
             counters.accepted[group] += 1
             self._latest[slot] = result  # type: ignore[assignment]
             self._time_s[slot] = time_s
-
-    def age_s(self, group: str, time_s: float) -> float:
-        """Seconds since the last accepted frame of ``group`` (inf if none)."""
-        slot = self._slot_of.get(group)
-        last = None if slot is None else self._time_s[slot]
-        return INF if last is None else time_s - last
 
     def latest(self, group: str) -> dict[str, float]:
         """Values by role of the latest accepted frame of ``group`` (empty if none)."""

@@ -19,8 +19,7 @@ from cps_controller.cli.logsetup import configure_logging
 from cps_controller.errors import CpsError
 
 EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
+EXIT_BAD_INPUT = 2  # 1 (a check failed) is the commands' own status
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -20,6 +20,7 @@ from cps_controller.units import (
     L_TO_M3,
     MM_TO_M,
     MS_TO_S,
+    Period,
 )
 
 
@@ -379,4 +380,9 @@ class CycleConfig(_Model):
     @property
     def period_ns(self) -> int:
         return round(self.period_ms * 1_000_000)
+
+    @property
+    def period(self) -> Period:
+        """The period in s, ns and ms (:class:`~cps_controller.units.Period`)."""
+        return Period.from_ms(self.period_ms)
 

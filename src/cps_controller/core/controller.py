@@ -105,7 +105,7 @@ class Controller:
     Args:
         cfg: the validated parameter set (read once here; the step reads only plain floats).
         characteristic: the valves' static characteristic
-            (``valvemap_io.characteristic_from_config``),
+            (``cycle.parts.characteristic_from_config``),
             used for all four valves.
 
     ``step`` is pure: it never mutates ``state`` or ``self`` and never raises on any ``Inputs``.

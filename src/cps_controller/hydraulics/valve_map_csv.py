@@ -1,4 +1,4 @@
-"""Valve-map files: read and validate a CSV into a ``valvemap.MeasuredValveMap``.
+"""Valve-map files: read and validate a CSV into a :class:`.valve_map.MeasuredValveMap`.
 
 File format (UTF-8 text)::
 
@@ -23,20 +23,16 @@ import csv
 import math
 from pathlib import Path
 
-from cps_controller.config import CpsConfig, ValveCharacteristic
 from cps_controller.errors import ValveMapError
 from cps_controller.hydraulics.valve_map import (
-    IdealValve,
     MeasuredValveMap,
-    ValveCharacteristicModel,
     check_grid,
 )
 from cps_controller.units import BAR_TO_PA, L_MIN_TO_M3_S
 
-__all__ = ["COLUMNS", "characteristic_from_config", "load_valve_map", "read_header"]
+__all__ = ["COLUMNS", "load_valve_map", "read_header"]
 
 COLUMNS = ("current_mA", "pressure_drop_bar", "flow_l_min")
-_MAX_CURRENT_MISMATCH_MA = 0.5
 
 
 def read_header(path: Path) -> dict[str, str]:
@@ -176,31 +172,3 @@ def load_valve_map(path: Path) -> MeasuredValveMap:
         raise ValveMapError(f"{where}, column {problem.column}: {problem.message}")
     source = header.get("source", "")
     return MeasuredValveMap(currents, dps_pa, flows, opening, source=source)
-
-
-def characteristic_from_config(cfg: CpsConfig) -> ValveCharacteristicModel:
-    """The valve characteristic the configuration asks for (built once, at start-up).
-
-    ``valves.characteristic = "ideal"`` gives an :class:`IdealValve` from Q_N, p_N, I_open and
-    I_max; ``"map"`` loads ``valves.map_file``. A map whose I_max differs from
-    ``valves.max_current_ma`` is rejected: the current range is part of the CAN contract and of
-    the dither limits checked in the config.
-    """
-    valves = cfg.valves
-    if valves.characteristic is ValveCharacteristic.IDEAL:
-        return IdealValve(
-            valves.nominal_flow_m3_s,
-            valves.nominal_pressure_drop_pa,
-            valves.opening_current_ma,
-            valves.max_current_ma,
-        )
-    path = cfg.valve_map_path
-    if path is None:  # the config validator already forbids this; keep mypy and readers sure
-        raise ValveMapError("valves.characteristic = 'map' needs valves.map_file")
-    valve_map = load_valve_map(path)
-    if abs(valve_map.max_current_ma - valves.max_current_ma) > _MAX_CURRENT_MISMATCH_MA:
-        raise ValveMapError(
-            f"{path}: the map ends at {valve_map.max_current_ma:g} mA but valves.max_current_ma "
-            f"= {valves.max_current_ma:g} mA; they must agree"
-        )
-    return valve_map

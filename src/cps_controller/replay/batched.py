@@ -85,7 +85,7 @@ def _frame_view() -> Frame:
 
 def _probe_slots(contract: Contract, port: InputPort) -> dict[str, str] | str:
     """How the port keeps each input slot: feed a fresh port one default frame per group."""
-    probe = InputPort(contract, port.cfg)
+    probe = InputPort(contract)
     modes: dict[str, str] = {}
     for frame_id, (_receiver, slot, group) in probe._dispatch.items():
         frame = contract.sender(group).frame({}, 0.0)

@@ -74,7 +74,7 @@ class ReceiverLike(Protocol):
 
 @dataclass
 class ReplayParts:
-    """Everything a replay wires together; :func:`cps_controller.replay.parts.build_parts`
+    """Everything a replay wires together; :func:`cps_controller.replay.build.build_parts`
     builds them from a configuration, tests may pass stand-ins.
 
     ``ids`` maps an 11-bit ID to ``(group, message name)`` for the contract's messages;

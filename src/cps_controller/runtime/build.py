@@ -1,9 +1,9 @@
 """Build the live controller service from a validated configuration.
 
-Everything that can be wrong is checked here, before the first cycle: the DBC and the role
-mapping (``Contract.from_config``), the valve map (``characteristic_from_config``), the core's
-parameters (``Controller``) and the bus (``open_bus``). Any problem raises a ``CpsError``
-naming the file or field; nothing of this runs inside the loop.
+The cycle's parts come from :func:`cps_controller.cycle.parts.build_cycle_parts` (contract, valve
+characteristic, controller, ports: everything checked before the first cycle); this module adds
+the live loop's own: the cyclic executor, the service timing and the bus (``open_bus``). Any
+problem raises a ``CpsError`` naming the file or field; nothing of this runs inside the loop.
 """
 
 from __future__ import annotations
@@ -13,7 +13,9 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
+from cps_controller.canio.buses import open_bus
 from cps_controller.config import CpsConfig
+from cps_controller.cycle.parts import build_cycle_parts
 from cps_controller.runtime.clock import Clock, MonotonicClock
 from cps_controller.runtime.executor import CyclicExecutor
 from cps_controller.runtime.service import (
@@ -95,28 +97,19 @@ def build_service(
 
     Raises ContractError, ValveMapError, ConfigError or BusError before any cycle runs.
     """
-    from cps_controller.canio.buses import open_bus
-    from cps_controller.canio.contract import Contract
-    from cps_controller.canio.port import InputPort, OutputPort
-    from cps_controller.core.controller import Controller
-    from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
-
-    contract = Contract.from_config(cfg)
-    characteristic = characteristic_from_config(cfg)
-    controller = Controller(cfg, characteristic)
-    input_port = InputPort(contract, cfg)
-    output_port = OutputPort(contract)
+    parts = build_cycle_parts(cfg)
 
     def reopen() -> BusLike:
         return open_bus(cfg.bus)
 
     first_bus = bus if bus is not None else reopen()
     env = os.environ if environ is None else environ
+    input_port = parts.input_port
     return ControllerService(
         make_executor(cfg, clock),
-        controller,
+        parts.controller,
         input_port,
-        output_port,
+        parts.output_port,
         reopen,
         first_bus,
         service_timing(cfg, environ),

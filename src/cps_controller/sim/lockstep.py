@@ -18,50 +18,29 @@ failed sends) or inside the machine (transducers, stuck poppets, supply collapse
 controller. :class:`Lockstep` runs cycle by cycle (the soak tool uses it without recording).
 
 The plant never sees the controller's state: only the frames. This module returns data
-(:class:`SimulationResult`); writing files is :func:`write_outputs`'s job.
+(:class:`SimulationResult`); writing files is :func:`cps_controller.sim.report.write_outputs`'s job.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import itertools
-import json
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import can
 
-from cps_controller.canio.contract import Contract
-from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig
-from cps_controller.core.controller import Controller
 from cps_controller.core.types import ControlState, Event, FaultFlag, Outputs
-from cps_controller.cycle.invariants import InvariantChecker
+from cps_controller.cycle.parts import build_cycle_parts
 from cps_controller.cycle.schedule import status_due
-from cps_controller.errors import ScenarioError
-from cps_controller.hydraulics.valve_map_csv import characteristic_from_config
-from cps_controller.resources import data_root
-from cps_controller.sim.injection import FaultSpec, build_plan, parse_fault, parse_faults
+from cps_controller.sim.injection import FaultSpec, build_plan
 from cps_controller.sim.machine import build_machine
-from cps_controller.sim.scenario import Scenario, load_scenario
-
-PA_TO_BAR = 1.0e-5
-M3_S_TO_L_MIN = 60_000.0
-
-SERIES_KEYS: tuple[str, ...] = (
-    "t_s", "x_mm", "v_mm_s", "v_desired_mm_s", "v_scenario_mm_s",
-    "p_a_bar", "p_b_bar", "p_s_bar", "p_t_bar",
-    "q_pa_l_min", "q_at_l_min", "q_pb_l_min", "q_bt_l_min",
-    "xi_pa", "xi_at", "xi_pb", "xi_bt",
-    "i_pa_ma", "i_at_ma", "i_pb_ma", "i_bt_ma",
-    "f_load_kn", "f_estimated_kn", "metering", "state", "fault_flags",
-    "e_cps_kj", "e_apv_kj", "e_reg_kj",
-)
+from cps_controller.sim.report import build_series, build_summary
+from cps_controller.sim.runs import scenario_faults
+from cps_controller.sim.scenario import Scenario
 
 _channel_numbers = itertools.count()
 
@@ -78,63 +57,11 @@ class SimulationResult:
     events: list[Event] = field(default_factory=list)
 
 
-def scenario_search_dirs() -> list[Path]:
-    """Where a scenario given by name is looked up: ./config/scenarios, then the shipped ones."""
-    return [Path.cwd() / "config" / "scenarios", data_root() / "config" / "scenarios"]
-
-
-def find_scenario(name_or_path: str) -> Path:
-    """A scenario file from a path or a bare name such as ``compressive``."""
-    direct = Path(name_or_path)
-    if direct.suffix == ".toml" or direct.exists():
-        if not direct.is_file():
-            raise ScenarioError(f"{direct}: no such scenario file")
-        return direct
-    for folder in scenario_search_dirs():
-        candidate = folder / f"{name_or_path}.toml"
-        if candidate.is_file():
-            return candidate
-    known = sorted({p.stem for d in scenario_search_dirs() if d.is_dir() for p in d.glob("*.toml")})
-    raise ScenarioError(
-        f"scenario {name_or_path!r} not found in {[str(d) for d in scenario_search_dirs()]}; "
-        f"known scenarios: {', '.join(known) or 'none'}"
-    )
-
-
-def split_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
-    """``scenario.*`` overrides go to the scenario file, all others to the parameter file."""
-    scenario_part = [o.removeprefix("scenario.") for o in overrides if o.startswith("scenario.")]
-    config_part = [o for o in overrides if not o.startswith("scenario.")]
-    return scenario_part, config_part
-
-
-def load_run(
-    scenario_ref: str, overrides: list[str] | None = None, config_path: Path | None = None
-) -> tuple[Scenario, CpsConfig]:
-    """The scenario and its parameter set with every override applied and validated."""
-    scenario_overrides, config_overrides = split_overrides(list(overrides or []))
-    if config_path is not None:
-        config_ref = json.dumps(str(config_path.resolve()))
-        scenario_overrides = [*scenario_overrides, f"config={config_ref}"]
-    scenario = load_scenario(find_scenario(scenario_ref), scenario_overrides)
-    scenario_faults(scenario)  # a bad fault spec in the file fails here, naming the file
-    cfg = scenario.load_parameters(config_overrides)
-    return scenario, cfg
-
-
 #: The summary's flag for a run with invariant violations (FaultFlag's 16 bits are all taken).
 INVARIANT_FLAG = "INVARIANT_VIOLATION"
 MAX_LISTED = 1000  # states / transitions / events listed in a result, then only counted
 COUNTER_CHECK_CYCLES = 64  # how often the port and node counters are checked for monotony
 _BUS_ERROR = int(FaultFlag.RUNTIME_FAULT)
-
-
-def scenario_faults(scenario: Scenario, extra: Sequence[str | FaultSpec] = ()) -> list[FaultSpec]:
-    """The scenario file's ``faults`` and ``extra`` (``--inject``), parsed. Raises ScenarioError."""
-    specs = parse_faults(list(scenario.faults), source=str(scenario.source_path))
-    for item in extra:
-        specs.append(item if isinstance(item, FaultSpec) else parse_fault(item))
-    return specs
 
 
 class Lockstep:
@@ -160,9 +87,10 @@ class Lockstep:
     ) -> None:
         self.scenario = scenario
         self.cfg = cfg
-        self.contract = contract = Contract.from_config(cfg)
-        self.characteristic = characteristic = characteristic_from_config(cfg)
-        self.controller = Controller(cfg, characteristic)
+        self.parts = parts = build_cycle_parts(cfg)
+        self.contract = contract = parts.contract
+        self.characteristic = characteristic = parts.characteristic
+        self.controller = parts.controller
         self.machine = machine = build_machine(scenario, cfg, contract, characteristic)
         specs = scenario_faults(scenario, faults)
         self.plan = plan = build_plan(specs, contract,
@@ -174,19 +102,16 @@ class Lockstep:
             machine.operator.loss_time_s = plan.joystick_loss_s
             machine.operator.loss_mode = plan.joystick_loss_mode
         self.bus_faults = plan.bus
-        self.in_port = InputPort(contract, cfg)
-        self.out_port = OutputPort(contract)
-        currents_id = int(contract.message("currents").frame_id)
-        status_id = int(contract.message("status").frame_id)
-        self.checker = InvariantChecker(cfg, {currents_id: "currents", status_id: "status"},
-                                        status_id)
+        self.in_port = parts.input_port
+        self.out_port = parts.output_port
+        self.checker = parts.invariant_checker()
         channel = f"cps-lockstep-{next(_channel_numbers)}"
         self._ctrl_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         self._machine_bus = can.Bus(interface="virtual", channel=channel,
                                     preserve_timestamps=True)
-        self.period_s = cfg.cycle.period_s
-        self._period_ns = cfg.cycle.period_ns
-        self._status_ns = round(cfg.can.status_period_ms * 1e6)
+        self.period_s = parts.period.s
+        self._period_ns = parts.period.ns
+        self._status_ns = parts.status_period.ns
         self._reopen_s = cfg.bus.reopen_delay_ms * 1e-3
         self.n_cycles = max(1, round(scenario.duration_s / self.period_s))
         self.cycle = 0
@@ -373,10 +298,10 @@ def run_lockstep(
     wall_time_s = clock() - wall_start
     machine = run.machine
     assert run.rows is not None
-    series = _series(run.rows, cfg, run.characteristic, machine.velocity_desired_at)
+    series = build_series(run.rows, cfg, run.characteristic, machine.velocity_desired_at)
     checker = run.checker
     fault_union = run.fault_union
-    summary = _summary(scenario, cfg, series, run.n_cycles * run.period_s, wall_time_s,
+    summary = build_summary(scenario, cfg, series, run.n_cycles * run.period_s, wall_time_s,
                        run.states_seq, run.transitions, fault_union, machine, run.in_port,
                        checker)
     summary["transition_count"] = run.transition_count
@@ -387,111 +312,3 @@ def run_lockstep(
     return SimulationResult(scenario, cfg, series, run.frames or [], summary, events)
 
 
-def _series(
-    rows: list[tuple[Any, ...]], cfg: CpsConfig, characteristic: Any,
-    velocity_at: Callable[[float], float] | None,
-) -> dict[str, list[float]]:
-    """Columns in engineering units from the raw per-cycle rows (work kept out of the loop)."""
-    a_p = cfg.cylinder.piston_area_m2
-    a_r = cfg.cylinder.rod_area_m2
-    opening = characteristic.opening
-    series: dict[str, list[float]] = {key: [] for key in SERIES_KEYS}
-    for (t, x, v, vd, pa, pb, ps, pt, flows, effective, currents, load, metering, state,
-         flags, e_cps, e_apv, e_reg) in rows:
-        v_scenario = velocity_at(t) if velocity_at is not None else math.nan
-        values = (
-            t, x * 1e3, v * 1e3, vd * 1e3, v_scenario * 1e3,
-            pa * PA_TO_BAR, pb * PA_TO_BAR, ps * PA_TO_BAR, pt * PA_TO_BAR,
-            *(q * M3_S_TO_L_MIN for q in flows),
-            *(opening(i) for i in effective),
-            *currents,
-            load * 1e-3, (pa * a_p - pb * a_r) * 1e-3, metering, float(int(state)),
-            float(flags), e_cps * 1e-3, e_apv * 1e-3, e_reg * 1e-3,
-        )
-        for key, value in zip(SERIES_KEYS, values, strict=True):
-            series[key].append(value)
-    return series
-
-
-def _rms(values: list[float]) -> float:
-    return math.sqrt(sum(v * v for v in values) / len(values)) if values else 0.0
-
-
-def _summary(
-    scenario: Scenario, cfg: CpsConfig, series: dict[str, list[float]], simulated_s: float,
-    wall_s: float, states_seq: list[str], transitions: list[dict[str, Any]], fault_union: int,
-    machine: Any, in_port: InputPort, checker: InvariantChecker,
-) -> dict[str, Any]:
-    errors = [v - vd for v, vd in zip(series["v_mm_s"], series["v_desired_mm_s"], strict=True)]
-    totals = machine.energy.totals
-    sample = machine.plant.sample()
-    phases = [
-        {"state": p.phase, "start_s": round(p.start_s, 6), "end_s": round(p.end_s, 6),
-         "energy_cps_J": p.cps_j, "energy_apv_J": p.apv_j, "energy_reg_J": p.reg_j}
-        for p in machine.energy.phases
-    ]
-    pressures = series["p_a_bar"] + series["p_b_bar"]
-    return {
-        "scenario": scenario.name,
-        "config": cfg.name,
-        "simulated_time_s": simulated_s,
-        "wall_time_s": wall_s,
-        "speed_factor": simulated_s / wall_s if wall_s > 0 else math.inf,
-        "cycles": len(series["t_s"]),
-        "states_sequence": states_seq,
-        "transitions": transitions,
-        "transition_count": len(transitions),
-        "velocity_rms_error_mm_s": _rms(errors),
-        "max_velocity_error_mm_s": max((abs(e) for e in errors), default=0.0),
-        "min_pressure_bar": min(pressures) if pressures else math.nan,
-        "max_pressure_bar": max(pressures) if pressures else math.nan,
-        "cavitation_events": sample.cavitation_events,
-        "cavitation_cycles": sample.cavitation_cycles,
-        "energy_cps_J": totals.cps_j,
-        "energy_apv_J": totals.apv_j,
-        "energy_reg_J": totals.reg_j,
-        "energy_phases": phases,
-        "faults": [f.name for f in FaultFlag if f.value and fault_union & f.value],
-        "final_position_mm": sample.position_m * 1e3,
-        "final_currents_ma": [series[k][-1] for k in ("i_pa_ma", "i_at_ma", "i_pb_ma", "i_bt_ma")],
-        "controller_rx": in_port.counters.as_dict(),
-        "plant_rx": dataclasses.asdict(machine.node.counters),
-        "invariant_violations": checker.violation_count,
-        "invariant_examples": checker.examples,
-    }
-
-
-def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = True) -> list[Path]:
-    """traffic.blf, series.csv, summary.json and (with matplotlib) figure.png in ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    blf_path = out_dir / "traffic.blf"
-    with can.BLFWriter(blf_path) as writer:
-        for msg in result.frames:
-            writer.on_message_received(msg)
-    written.append(blf_path)
-    csv_path = out_dir / "series.csv"
-    with csv_path.open("w", newline="", encoding="utf-8") as handle:
-        out = csv.writer(handle)
-        out.writerow(SERIES_KEYS)
-        columns = [result.series[key] for key in SERIES_KEYS]
-        for row in zip(*columns, strict=True):
-            out.writerow([f"{v:.6g}" for v in row])
-    written.append(csv_path)
-    summary_path = out_dir / "summary.json"
-    summary_path.write_text(json.dumps(result.summary, indent=2, default=str) + "\n",
-                            encoding="utf-8")
-    written.append(summary_path)
-    if figure:
-        try:
-            from cps_controller.sim.plots import write_figure
-        except ImportError:  # pragma: no cover - matplotlib is the plots extra
-            return written
-        fig_path = out_dir / "figure.png"
-        try:
-            write_figure(result.series, fig_path, f"{result.scenario.name}: "
-                         f"{result.scenario.description}")
-        except ImportError:
-            return written
-        written.append(fig_path)
-    return written

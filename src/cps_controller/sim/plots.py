@@ -1,7 +1,7 @@
 """Figures like the paper's (Figs. 4-6, 9): panels over time from a simulation's time series.
 
 Needs the ``plots`` extra (matplotlib). The series are plain lists keyed as in
-:data:`cps_controller.sim.lockstep.SERIES_KEYS`; this module never runs a simulation.
+:data:`cps_controller.sim.report.SERIES_KEYS`; this module never runs a simulation.
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ from cps_controller.config import (
 )
 from cps_controller.errors import ConfigError, ScenarioError
 from cps_controller.plant.loads import Breakpoint, GravityLoad, RampProfile
+from cps_controller.resources import data_root
 from cps_controller.units import BAR_TO_PA, KN_TO_N, MM_TO_M
 
 
@@ -231,3 +232,28 @@ def load_scenario(path: Path | str, overrides: list[str] | None = None) -> Scena
         return Scenario.model_validate({**data, "source_path": path})
     except ValidationError as err:
         raise ScenarioError(format_validation_error(str(path), err)) from err
+
+
+def scenario_search_dirs() -> list[Path]:
+    """Where a scenario given by name is looked up: ./config/scenarios, then the shipped ones."""
+    return [Path.cwd() / "config" / "scenarios", data_root() / "config" / "scenarios"]
+
+
+def find_scenario(name_or_path: str) -> Path:
+    """A scenario file from a path, or from a bare name such as ``compressive`` (or
+    ``compressive.toml``) looked up in :func:`scenario_search_dirs`. Raises ScenarioError."""
+    direct = Path(name_or_path)
+    if direct.is_file():
+        return direct
+    if direct.exists() or len(direct.parts) > 1:
+        raise ScenarioError(f"{direct}: no such scenario file")
+    stem = direct.name.removesuffix(".toml")
+    for folder in scenario_search_dirs():
+        candidate = folder / f"{stem}.toml"
+        if candidate.is_file():
+            return candidate
+    known = sorted({p.stem for d in scenario_search_dirs() if d.is_dir() for p in d.glob("*.toml")})
+    raise ScenarioError(
+        f"scenario {name_or_path!r} not found in {[str(d) for d in scenario_search_dirs()]}; "
+        f"known scenarios: {', '.join(known) or 'none'}"
+    )

@@ -21,8 +21,8 @@ from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
 from cps_controller.replay.batched import DISCARD, FastOfflineReplay, fast_path_unavailable
 from cps_controller.replay.blf_batch import BlfBatchSource, open_blf_batches
+from cps_controller.replay.build import build_parts
 from cps_controller.replay.offline import DEFAULT_MAX_GAP_S, OfflineReplay, OfflineResult
-from cps_controller.replay.parts import build_parts
 from cps_controller.replay.playback import Player, parse_filter
 from cps_controller.replay.sources import LogReadError, LogSource, log_format, open_log
 from cps_controller.replay.summary import build_summary, compact_text, write_summary

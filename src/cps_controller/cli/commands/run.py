@@ -12,42 +12,18 @@ import argparse
 import signal
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
 import numpy as np
 import structlog
 
-from cps_controller.config import CpsConfig, load_config
+from cps_controller.cli.busargs import add_bus_arguments, with_bus
+from cps_controller.config import load_config
 from cps_controller.errors import CpsError
 from cps_controller.runtime.build import build_service
 from cps_controller.runtime.rtsetup import RealtimeSession
 from cps_controller.runtime.stats import CHANNELS, CycleStats
 
 log = structlog.get_logger("cps_controller.run")
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """--interface / --channel / --set, shared by run and plant."""
-    parser.add_argument("--interface", help="python-can interface (overrides bus.interface)")
-    parser.add_argument("--channel", help="bus channel (overrides bus.channel), "
-                        "e.g. can0, vcan0, ws://127.0.0.1:54701/")
-    parser.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override a config value by dotted path (repeatable)",
-    )
-
-
-def with_bus(cfg: CpsConfig, interface: str | None, channel: str | None) -> CpsConfig:
-    """The config with the command line's bus choice applied (re-validated)."""
-    update: dict[str, Any] = {}
-    if interface:
-        update["interface"] = interface
-    if channel:
-        update["channel"] = channel
-    if not update:
-        return cfg
-    bus = type(cfg.bus).model_validate({**cfg.bus.model_dump(), **update})
-    return cfg.model_copy(update={"bus": bus})
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -15,7 +15,9 @@ import structlog
 
 from cps_controller.cli.progress import ProgressBar
 from cps_controller.sim.injection.spec import __doc__ as _GRAMMAR_DOC
-from cps_controller.sim.lockstep import load_run, run_lockstep, write_outputs
+from cps_controller.sim.lockstep import run_lockstep
+from cps_controller.sim.report import write_outputs
+from cps_controller.sim.runs import load_run
 
 log = structlog.get_logger("cps_controller.simulate")
 
