@@ -56,6 +56,8 @@ GROUPS: dict[str, tuple[str, ...]] = {
 OUTPUT_GROUPS: tuple[str, ...] = ("currents", "status")
 
 DEFAULT_MAX_COUNTER_JUMP = 3
+#: A message's period when the DBC gives no GenMsgCycleTime (the contract's 10 ms messages).
+DEFAULT_CYCLE_TIME_S = 0.010
 #: Resynchronisation gap when no configuration says otherwise: this many periods, at least 10 ms.
 DEFAULT_TIMEOUT_PERIODS = 5.0
 DEFAULT_MIN_TIMEOUT_S = 0.010
@@ -528,6 +530,12 @@ class Contract:
             return self._group_codec[group]
         except KeyError as err:
             raise ContractError(f"unknown group {group!r}; groups: {list(GROUPS)}") from err
+
+    def cycle_time_s(self, group: str) -> float:
+        """The period of a group's message (s): the DBC's GenMsgCycleTime, else
+        :data:`DEFAULT_CYCLE_TIME_S`. What a simulated sender of that message keeps to."""
+        cycle_time_s = self.message(group).cycle_time_s
+        return DEFAULT_CYCLE_TIME_S if cycle_time_s is None else cycle_time_s
 
     def binding(self, role: str) -> RoleBinding:
         """Where a role lives; ContractError for an unknown role."""

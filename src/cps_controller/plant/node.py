@@ -30,7 +30,6 @@ from cps_controller.plant.valves import Currents
 from cps_controller.sim.scenario import SensorFaultEvent
 from cps_controller.units import BAR_TO_PA
 
-SUPPLY_PERIOD_S = 0.010
 STATUS_OK, STATUS_ERROR = 0, 1
 _EPS_S = 1e-9
 _OFF: Currents = (0.0, 0.0, 0.0, 0.0)
@@ -72,7 +71,8 @@ class PlantNode:
         if cfg.plant is None:
             raise ConfigError(f"{cfg.name}: the plant node needs a [plant] section")
         self.plant = plant
-        self.period_s = cfg.cycle.period_s
+        self.period_s = cfg.cycle.period.s
+        self.supply_period_s = contract.cycle_time_s("supply")  # the DBC's, 10 ms in ours
         self.driver_timeout_s = cfg.plant.driver_timeout_ms * 1e-3
         self.noise_bar = cfg.plant.sensor_noise_bar
         self.offset_bar = cfg.plant.sensor_offset_bar
@@ -165,7 +165,8 @@ class PlantNode:
         return values
 
     def sense(self, time_s: float) -> list[can.Message]:
-        """Frames measured at ``time_s``: chamber and position every call, supply every 10 ms."""
+        """Frames measured at ``time_s``: chamber and position every call, supply at its DBC
+        cycle time (10 ms)."""
         p = self.plant
         if self.faults is not None:
             self.faults.advance(time_s)
@@ -185,7 +186,7 @@ class PlantNode:
         ]
         if time_s + _EPS_S >= self._next_supply_s:
             while self._next_supply_s <= time_s + _EPS_S:
-                self._next_supply_s += SUPPLY_PERIOD_S
+                self._next_supply_s += self.supply_period_s
             supply = {
                 "pressure_s": self._pressure_bar(p.pressure_s_pa),
                 "pressure_t": self._pressure_bar(p.pressure_t_pa),

@@ -1,4 +1,5 @@
-"""Operators that send CPS_Joystick every 10 ms: a scripted one and a human-like position loop.
+"""Operators that send CPS_Joystick at its DBC cycle time (10 ms): a scripted one and a
+human-like position loop.
 
 The joystick curve of ``cfg.joystick`` maps deflection d (%) to v_d; the operators invert it.
 Both can lose the joystick at a scripted time: ``drop`` stops sending, ``release`` sends
@@ -16,7 +17,6 @@ import can
 from cps_controller.canio.contract import Contract
 from cps_controller.config import JoystickConfig
 
-JOYSTICK_PERIOD_S = 0.010
 _EPS_S = 1e-9  # float slack when comparing scheduled times
 
 
@@ -42,10 +42,10 @@ class _JoystickOperator:
         contract: Contract,
         loss_time_s: float | None = None,
         loss_mode: str = "drop",
-        period_s: float = JOYSTICK_PERIOD_S,
     ) -> None:
         self.joystick = joystick
         self.sender = contract.sender("joystick")
+        period_s = contract.cycle_time_s("joystick")
         self.loss_time_s = math.inf if loss_time_s is None else loss_time_s
         self.loss_mode = loss_mode
         self.period_s = period_s
@@ -56,7 +56,7 @@ class _JoystickOperator:
     def _due(self, time_s: float) -> bool:
         if time_s + _EPS_S < self._next_s:
             return False
-        # Stay on the 10 ms grid even if a call comes late.
+        # Stay on the message's grid even if a call comes late.
         while self._next_s <= time_s + _EPS_S:
             self._next_s += self.period_s
         return True

@@ -24,14 +24,19 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Final, Protocol
+from typing import Any, Final
 
 import can
 
 from cps_controller.canio.contract import Contract
 from cps_controller.config import CpsConfig
-from cps_controller.core.types import Inputs, Outputs
 from cps_controller.cycle.invariants import InvariantChecker
+from cps_controller.cycle.protocols import (
+    ControllerLike,
+    InputPortLike,
+    OutputPortLike,
+    ReceiverLike,
+)
 from cps_controller.cycle.schedule import status_due
 from cps_controller.errors import InvariantViolation
 from cps_controller.replay.compare import Comparator, CompareResult
@@ -43,33 +48,6 @@ INPUT_GROUPS: Final = ("joystick", "chamber", "supply", "position")
 OUTPUT_GROUPS: Final = ("currents", "status")
 
 _INPUT, _CURRENTS, _STATUS = 0, 1, 2
-
-
-class InputPortLike(Protocol):
-    def feed(self, msg: can.Message, time_s: float) -> Any: ...
-    def snapshot(self, cycle: int, time_s: float) -> Inputs: ...
-
-
-class OutputPortLike(Protocol):
-    def currents_frame(self, outputs: Outputs, timestamp_s: float) -> can.Message: ...
-    def status_frame(self, outputs: Outputs, overruns: int,
-                     timestamp_s: float) -> can.Message: ...
-
-
-class StepResultLike(Protocol):
-    @property
-    def state(self) -> Any: ...
-    @property
-    def outputs(self) -> Outputs: ...
-
-
-class ControllerLike(Protocol):
-    def initial_state(self) -> Any: ...
-    def step(self, state: Any, inputs: Inputs) -> StepResultLike: ...
-
-
-class ReceiverLike(Protocol):
-    def accept(self, msg: can.Message, time_s: float) -> Any: ...
 
 
 @dataclass
@@ -86,7 +64,7 @@ class ReplayParts:
 
     period_s: float
     status_period_s: float
-    controller: ControllerLike
+    controller: ControllerLike[Any]
     input_port: InputPortLike
     output_port: OutputPortLike
     ids: dict[int, tuple[str, str]]

@@ -16,14 +16,10 @@ from typing import Any
 from cps_controller.canio.buses import open_bus
 from cps_controller.config import CpsConfig
 from cps_controller.cycle.parts import build_cycle_parts
+from cps_controller.cycle.protocols import BusLike
 from cps_controller.runtime.clock import Clock, MonotonicClock
 from cps_controller.runtime.executor import CyclicExecutor
-from cps_controller.runtime.service import (
-    BusLike,
-    ControllerService,
-    SdNotifier,
-    ServiceTiming,
-)
+from cps_controller.runtime.service import ControllerService, SdNotifier, ServiceTiming
 from cps_controller.runtime.stats import MAX_CAPACITY, CycleStats
 
 

@@ -28,69 +28,24 @@ import dataclasses
 import socket
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, Generic
 
 import can
 import structlog
 
-from cps_controller.core.types import ControlState, Event, FaultFlag, Inputs, Outputs
+from cps_controller.core.types import ControlState, Event, FaultFlag, Outputs
+from cps_controller.cycle.protocols import (
+    BusLike,
+    ControllerLike,
+    LiveInputPort,
+    LiveOutputPort,
+    StateT,
+)
+from cps_controller.cycle.schedule import PeriodicSchedule
 from cps_controller.runtime.executor import CyclicExecutor, ExecutorCounters, Tick
 from cps_controller.runtime.stats import CycleStats
 
 log = structlog.get_logger("cps_controller.runtime")
-
-StateT = TypeVar("StateT")
-StateT_co = TypeVar("StateT_co", covariant=True)
-
-
-class BusLike(Protocol):
-    """The part of ``can.BusABC`` the service uses."""
-
-    def recv(self, timeout: float | None = None) -> can.Message | None: ...
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None: ...
-
-    def shutdown(self) -> None: ...
-
-
-class InputPortLike(Protocol):
-    """``canio.InputPort``: frames in, one ``Inputs`` per cycle."""
-
-    def feed(self, msg: can.Message, time_s: float) -> None: ...
-
-    def snapshot(self, cycle: int, time_s: float) -> Inputs: ...
-
-    def rehearse(self, cycle: int, time_s: float) -> Inputs: ...
-
-
-class OutputPortLike(Protocol):
-    """``canio.OutputPort``: ``Outputs`` to E2E-protected frames."""
-
-    def currents_frame(self, outputs: Outputs, timestamp_s: float) -> can.Message: ...
-
-    def status_frame(self, outputs: Outputs, overruns: int, timestamp_s: float) -> can.Message: ...
-
-    def rehearse(self, outputs: Outputs, overruns: int, timestamp_s: float) -> int: ...
-
-
-class StepResultLike(Protocol[StateT_co]):
-    @property
-    def state(self) -> StateT_co: ...
-
-    @property
-    def outputs(self) -> Outputs: ...
-
-    @property
-    def events(self) -> Sequence[Event]: ...
-
-
-class ControllerLike(Protocol[StateT]):
-    """``core.Controller``: the pure control law."""
-
-    def initial_state(self) -> StateT: ...
-
-    def step(self, state: StateT, inputs: Inputs) -> StepResultLike[StateT]: ...
-
 
 BusOpener = Callable[[], BusLike]
 """Opens the configured bus; raises (``BusError`` or anything) if it cannot."""
@@ -208,8 +163,8 @@ class ControllerService(Generic[StateT]):
         self,
         executor: CyclicExecutor,
         controller: ControllerLike[StateT],
-        input_port: InputPortLike,
-        output_port: OutputPortLike,
+        input_port: LiveInputPort,
+        output_port: LiveOutputPort,
         open_bus: BusOpener,
         bus: BusLike,
         timing: ServiceTiming,
@@ -232,7 +187,7 @@ class ControllerService(Generic[StateT]):
         self.stop_reason: str | None = None
         self._frames: list[can.Message | None] = [None] * timing.max_frames_per_cycle
         self._reopen_at_ns = 0
-        self._status_bucket = -1
+        self._status_schedule = PeriodicSchedule(executor.period_ns, timing.status_period_ns)
         self._next_watchdog_ns = 0
         self._last_bus_error = ""
         self._last_cycle_error = ""
@@ -345,11 +300,8 @@ class ControllerService(Generic[StateT]):
             # encode
             currents = self.output_port.currents_frame(outputs, time_s)
             status = None
-            # The rule of schedule.status_due (first cycle of each status-period slot of the
-            # grid), written for skipped slots: a stall sends one status, not a burst.
-            status_bucket = (tick.slot * self.executor.period_ns) // self.timing.status_period_ns
-            if status_bucket != self._status_bucket:
-                self._status_bucket = status_bucket
+            # A stall that skipped slots sends one status, not a burst (cycle/schedule.py).
+            if self._status_schedule.due(tick.slot):
                 status = self.output_port.status_frame(
                     outputs, self.executor.counters.overruns, time_s)
             t4 = clock.now_ns()

@@ -53,7 +53,7 @@ class LivePlant:
         self.wait = wait
         self.duration_s = duration_s
         self.sample_every = max(1, sample_every)
-        self.period_s = machine.cfg.cycle.period_s
+        self.period_s = machine.node.period_s
         self._status_rx = contract.receiver("status")
         self._status_id = contract.message("status").frame_id
         self._currents_id = contract.message("currents").frame_id
@@ -191,7 +191,7 @@ class LivePlant:
         the machine's frames of cycle 0 precede the controller's first step.
         """
         out = self.machine.node.sense(0.0)
-        if tick.slot % round(0.010 / self.period_s) == 0:
+        if tick.slot % round(self.machine.operator.period_s / self.period_s) == 0:
             out.append(self.machine.operator.sender.frame({"deflection": 0.0, "enable": 1.0}, 0.0))
         for msg in out:
             try:
