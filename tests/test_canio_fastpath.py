@@ -1,7 +1,7 @@
 """The hot-path codec entry points give exactly what the general ones give.
 
 ``FrameSender.frame_of`` (positional) against ``FrameSender.frame`` (mapping),
-``FrameReceiver.accept_tuple`` / ``accept_word`` against ``accept``, and the invariant checker's
+``FrameReceiver.accept(named=False)`` against ``accept``, and the invariant checker's
 straight-line pass against its full rule-by-rule pass.
 """
 
@@ -51,7 +51,7 @@ def test_positional_frame_sanitises_non_numeric_values(contract: Contract) -> No
 @settings(max_examples=200, deadline=None)
 @given(payload=st.binary(min_size=0, max_size=9), dlc=st.integers(0, 9),
        gap_s=st.floats(0.0, 1.0))
-def test_tuple_and_word_acceptance_agree_with_accept(
+def test_positional_acceptance_agrees_with_named_acceptance(
     contract: Contract, payload: bytes, dlc: int, gap_s: float
 ) -> None:
     """Same verdict, same reason and the same values (in role order) as accept()."""
@@ -60,20 +60,17 @@ def test_tuple_and_word_acceptance_agree_with_accept(
         valid = contract.sender(group).frame_of(0.0, *[1.0] * len(GROUPS[group]))
         broken = can.Message(arbitration_id=frame_id, is_extended_id=False, dlc=dlc,
                              data=payload)
-        receivers = [contract.receiver(group) for _ in range(3)]
+        receivers = [contract.receiver(group) for _ in range(2)]
         for index, msg in enumerate((valid, broken)):
             t = index * gap_s
             general = receivers[0].accept(msg, t)
-            as_tuple = receivers[1].accept_tuple(msg, t)
-            as_word = receivers[2].accept_word(msg, t)
+            as_tuple = receivers[1].accept(msg, t, named=False)
             if isinstance(general, Accepted):
                 assert type(as_tuple) is tuple
                 assert dict(zip(GROUPS[group], as_tuple, strict=True)) == general.values
-                assert type(as_word) is int
-                assert receivers[2].values_of_word(as_word) == general.values
             else:
-                assert isinstance(as_tuple, Rejected) and isinstance(as_word, Rejected)
-                assert as_tuple == general and as_word == general
+                assert isinstance(as_tuple, Rejected)
+                assert as_tuple == general
 
 
 currents = st.one_of(st.just(0.0), st.just(2500.0), st.floats(-10.0, 2600.0),

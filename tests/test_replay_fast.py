@@ -418,7 +418,7 @@ def test_batch_receivers_agree_with_the_contracts_receivers_on_random_payloads()
         verdicts = batch.check(np.array(t), np.full(3000, 8), np.full(3000, 8),
                                np.array(words, np.uint64))
         for i, msg in enumerate(messages):
-            expected = reference.accept_tuple(msg, t[i])
+            expected = reference.accept(msg, t[i], named=False)
             if isinstance(expected, tuple) and not hasattr(expected, "reason"):
                 assert verdicts.codes[i] == 0, (group, i)
                 assert tuple(verdicts.values[i].tolist()) == expected

@@ -149,11 +149,11 @@ def test_a_receiver_rehearsal_leaves_its_alive_counter_tracking_alone() -> None:
     receiver = contract.receiver("chamber")
     assert receiver.rehearse() == 0  # nothing accepted yet: nothing to rehearse
     first, second, _third = frames_of("chamber", contract, 3)
-    accepted = receiver.accept_tuple(first, 0.0)
+    accepted = receiver.accept(first, 0.0, named=False)
     assert receiver.rehearse() == len(receiver.roles)
     assert receiver.rehearse() == len(receiver.roles)
-    assert receiver.accept_tuple(second, 0.0015) != accepted  # counter +1 accepted
-    assert type(receiver.accept_tuple(second, 0.0030)).__name__ == "Rejected"  # repeated
+    assert receiver.accept(second, 0.0015, named=False) != accepted  # counter +1 accepted
+    assert type(receiver.accept(second, 0.0030, named=False)).__name__ == "Rejected"  # repeated
 
 
 def test_an_input_port_rehearsal_keeps_values_counters_and_rejection_flags() -> None:

@@ -118,12 +118,11 @@ def compile_decoder(
     whose raw value is outside the DBC range. ``little``/``big`` are the payload read as
     little-/big-endian integers (``big`` only matters for Motorola signals).
 
-    ``result`` chooses what an in-range payload returns: ``"dict"`` (values by role),
-    ``"tuple"`` (values in ``roles`` order) or ``"check"`` (-1, nothing decoded: for frames
-    that are checked and counted but whose values nobody reads).
+    ``result`` chooses what an in-range payload returns: ``"dict"`` (values by role) or
+    ``"tuple"`` (values in ``roles`` order).
     """
-    if result not in ("dict", "tuple", "check"):
-        raise ValueError(f"result = {result!r}: expected 'dict', 'tuple' or 'check'")
+    if result not in ("dict", "tuple"):
+        raise ValueError(f"result = {result!r}: expected 'dict' or 'tuple'")
     lines = ["def decode(little, big):"]
     names = []
     for index, (_, sig) in enumerate(roles):
@@ -137,8 +136,6 @@ def compile_decoder(
             checks.append(f"{name} < {sig.raw_low}")
         if sig.raw_high < bits_high:
             checks.append(f"{name} > {sig.raw_high}")
-        if result == "check" and not checks:
-            continue  # every raw value is in range and nobody reads it: skip the extraction
         lines.append(f"    {name} = ({source} >> {sig.shift}) & {sig.mask}")
         if sig.signed:
             lines += [
@@ -147,9 +144,6 @@ def compile_decoder(
             ]
         if checks:
             lines += [f"    if {' or '.join(checks)}:", f"        return {index}"]
-    if result == "check":
-        lines.append("    return -1")
-        return _build("decode", lines)
     physical = [_to_physical_expression(name, sig)
                 for (_, sig), name in zip(roles, names, strict=True)]
     if result == "tuple":

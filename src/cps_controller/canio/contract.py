@@ -27,7 +27,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple, overload
 
 import can
 import cantools
@@ -177,22 +177,19 @@ class FrameSender:
             check=False,
         )
 
-    def frame_of(self, timestamp_s: float, *values: float) -> can.Message:
+    def frame_of(self, timestamp_s: float, *values: float, advance: bool = True) -> can.Message:
         """As :meth:`frame`, values given positionally in :attr:`roles` order (no dict).
 
         Same payload as ``frame(dict(zip(roles, values)))``; a hot path's way to send.
+        ``advance=False`` builds the frame with the next alive counter but does not advance it:
+        the live loop's warm-up before a deadline (``runtime.warm_up_us``) runs the same code,
+        throws the frame away, and the next real frame carries the counter it would have
+        carried anyway.
         """
-        counter = self._counter = (self._counter + 1) & e2e.COUNTER_MASK
+        counter = (self._counter + 1) & e2e.COUNTER_MASK
+        if advance:
+            self._counter = counter
         return self._frame_with(counter, timestamp_s, values)
-
-    def rehearse_of(self, timestamp_s: float, *values: float) -> can.Message:
-        """As :meth:`frame_of` with the next counter, but the alive counter does not advance.
-
-        For the live loop's warm-up before a deadline (``runtime.warm_up_us``): the same code
-        runs, the frame is thrown away and the next real frame carries the counter it would
-        have carried anyway.
-        """
-        return self._frame_with((self._counter + 1) & e2e.COUNTER_MASK, timestamp_s, values)
 
     def _frame_with(self, counter: int, timestamp_s: float,
                     values: tuple[float, ...]) -> can.Message:
@@ -254,7 +251,6 @@ class FrameReceiver:
         self._decoder = compile_decoder(pairs)
         self._decode = self._decoder.function
         self._decode_tuple = compile_decoder(pairs, "tuple").function
-        self._range_check = compile_decoder(pairs, "check").function
         self._signal_names = {b.role: f"{codec.name}.{b.signal.name}" for b in roles}
 
     def _out_of_range(self, index: int, word: int, big: int) -> Rejected:
@@ -329,40 +325,39 @@ class FrameReceiver:
         # Motorola signals read the payload as a big-endian integer.
         return int.from_bytes(word.to_bytes(self._length, "little"), "big") if self._has_big else 0
 
-    def accept(self, msg: can.Message, time_s: float) -> Accepted | Rejected:
-        """Check and decode ``msg`` seen at ``time_s`` (s, the shell's clock)."""
-        word = self._check(msg, time_s)
-        if type(word) is not int:
-            return word  # type: ignore[return-value]  # a Rejected
-        big = self._big(word) if self._has_big else 0
-        values = self._decode(word, big)
-        if type(values) is int:
-            return self._out_of_range(values, word, big)
-        return Accepted(values, (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK)
+    @overload
+    def accept(self, msg: can.Message, time_s: float) -> Accepted | Rejected: ...
 
-    def accept_tuple(self, msg: can.Message, time_s: float) -> tuple[float, ...] | Rejected:
-        """As :meth:`accept`, the values in :attr:`roles` order (no dict built)."""
+    @overload
+    def accept(self, msg: can.Message, time_s: float, *,
+               named: Literal[True]) -> Accepted | Rejected: ...
+
+    @overload
+    def accept(self, msg: can.Message, time_s: float, *,
+               named: Literal[False]) -> tuple[float, ...] | Rejected: ...
+
+    def accept(self, msg: can.Message, time_s: float, *,
+               named: bool = True) -> Accepted | tuple[float, ...] | Rejected:
+        """Check and decode ``msg`` seen at ``time_s`` (s, the shell's clock).
+
+        ``named`` (default): an :class:`Accepted` with the values by role and the alive
+        counter. ``named=False``: the values alone, in :attr:`roles` order, no dict built (the
+        ports' per-frame path). A failed check is a :class:`Rejected` either way.
+        """
         word = self._check(msg, time_s)
         if type(word) is not int:
             return word  # type: ignore[return-value]  # a Rejected
         big = self._big(word) if self._has_big else 0
-        values = self._decode_tuple(word, big)
-        if type(values) is int:
-            return self._out_of_range(values, word, big)
-        result: tuple[float, ...] = values
+        if named:
+            values = self._decode(word, big)
+            if type(values) is int:
+                return self._out_of_range(values, word, big)
+            return Accepted(values, (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK)
+        ordered = self._decode_tuple(word, big)
+        if type(ordered) is int:
+            return self._out_of_range(ordered, word, big)
+        result: tuple[float, ...] = ordered
         return result
-
-    def accept_word(self, msg: can.Message, time_s: float) -> int | Rejected:
-        """Every check of :meth:`accept`, range included, but nothing decoded: the payload
-        (little-endian int) for :meth:`values_of_word`, for frames that are only counted."""
-        word = self._check(msg, time_s)
-        if type(word) is not int:
-            return word  # a Rejected
-        big = self._big(word) if self._has_big else 0
-        index = self._range_check(word, big)
-        if index >= 0:
-            return self._out_of_range(index, word, big)
-        return word
 
     def rehearse(self) -> int:
         """Check (DLC, CRC) and decode the last accepted frame again, changing nothing.
@@ -382,11 +377,6 @@ class FrameReceiver:
         if type(values) is int:
             return 0
         return len(values)
-
-    def values_of_word(self, word: int) -> dict[str, float]:
-        """Values by role of a payload that :meth:`accept_word` passed."""
-        values: dict[str, float] = self._decode(word, self._big(word))
-        return values
 
 
 class Contract:

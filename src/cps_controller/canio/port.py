@@ -128,7 +128,7 @@ class InputPort:
                 counters.unknown_id += 1
             return
         receiver, slot, group = entry
-        result: tuple[float, ...] | Rejected = receiver.accept_tuple(msg, time_s)
+        result: tuple[float, ...] | Rejected = receiver.accept(msg, time_s, named=False)
         if type(result) is Rejected:
             reason = result.reason.value
             setattr(counters, reason, getattr(counters, reason) + 1)
@@ -145,8 +145,6 @@ class InputPort:
         if latest is None or slot is None:
             return {}
         receiver = self._receiver_of_slot[slot]
-        if type(latest) is int:
-            return receiver.values_of_word(latest)
         assert isinstance(latest, tuple)
         return dict(zip(receiver.roles, latest, strict=True))
 
@@ -263,13 +261,14 @@ class OutputPort:
         The live loop's warm-up before a deadline (``runtime.warm_up_us``). Returns the number
         of payload bytes encoded.
         """
-        currents = self._currents.rehearse_of(
+        currents = self._currents.frame_of(
             timestamp_s, outputs.current_pa_ma, outputs.current_at_ma, outputs.current_pb_ma,
-            outputs.current_bt_ma,
+            outputs.current_bt_ma, advance=False,
         )
         state, flags = _state_and_flags(outputs)
-        status = self._status.rehearse_of(
-            timestamp_s, state, flags, outputs.load_force_n / KN_TO_N, outputs.metering, overruns
+        status = self._status.frame_of(
+            timestamp_s, state, flags, outputs.load_force_n / KN_TO_N, outputs.metering, overruns,
+            advance=False,
         )
         return len(currents.data) + len(status.data)
 

@@ -113,7 +113,7 @@ class PlantNode:
             self.counters.other_frames += 1
             return
         # Values come in the group's role order: (PA, AT, PB, BT), the drivers' order.
-        result = self._currents_rx.accept_tuple(msg, time_s)
+        result = self._currents_rx.accept(msg, time_s, named=False)
         if type(result) is not Rejected:
             self._commanded = result  # type: ignore[assignment]
             self._last_valid_s = time_s
