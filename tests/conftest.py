@@ -26,7 +26,10 @@ _channel_ids = itertools.count()
 
 
 def paper_config_data() -> dict[str, Any]:
-    """A minimal parameter dictionary with the paper's Table A1a values (ideal valves)."""
+    """A minimal parameter dictionary with the paper's Table A1a values (ideal valves).
+
+    The valve currents are not in Table A1a: 500 mA opening current (the paper's Fig. 7b) and
+    1600 mA I_max, as in config/paper_simulation.toml and tests/test_core_support.py."""
     return {
         "name": "paper_table_a1a_test",
         "cylinder": {
@@ -40,7 +43,7 @@ def paper_config_data() -> dict[str, Any]:
             "nominal_flow_l_min": 20.0,
             "nominal_pressure_drop_bar": 5.0,
             "opening_current_ma": 500.0,
-            "max_current_ma": 2500.0,
+            "max_current_ma": 1600.0,
             "response_time_ms": 100.0,
             "characteristic": "ideal",
         },

@@ -73,7 +73,7 @@ def test_positional_acceptance_agrees_with_named_acceptance(
                 assert as_tuple == general
 
 
-currents = st.one_of(st.just(0.0), st.just(2500.0), st.floats(-10.0, 2600.0),
+currents = st.one_of(st.just(0.0), st.just(1600.0), st.floats(-10.0, 1700.0),
                      st.just(math.nan))
 
 

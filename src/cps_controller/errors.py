@@ -14,7 +14,7 @@ that matches its meaning, so callers may catch either::
      +-- InvariantViolation   (AssertionError) a safety invariant was broken (simulate/replay)
 
 Errors are raised only during set-up and teardown; inside a control cycle faults become flags,
-counters and events (STYLE.md habit 6).
+counters and events.
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
 """End-to-end protection of a CAN frame: CRC-8/SAE-J1850 and the 4-bit alive counter.
 
-The contract (DESIGN.md): byte 0 of every 8-byte frame is a CRC-8/SAE-J1850 (poly 0x1D,
-init 0xFF, xorout 0xFF, not reflected; check value of ``b"123456789"`` is 0x4B) computed over
-the 11-bit CAN ID as two bytes (low byte first) followed by payload bytes 1..7. Bits 8..11 (the
-low nibble of byte 1) are an alive counter that grows by one, mod 16, with every transmission.
+The contract (docs/architecture.md): byte 0 of every 8-byte frame is a CRC-8/SAE-J1850
+(poly 0x1D, init 0xFF, xorout 0xFF, not reflected; check value of ``b"123456789"`` is 0x4B)
+computed over the 11-bit CAN ID as two bytes (low byte first) followed by payload bytes 1..7.
+Bits 8..11 (the low nibble of byte 1) are an alive counter that grows by one, mod 16, with
+every transmission.
 
 Two ways in: byte-oriented functions for tools and tests (:func:`crc8_sae_j1850`,
 :func:`e2e_crc`), and a word-oriented path for the hot loop (:func:`id_crc_state` once at

@@ -2,7 +2,8 @@
 
 Time is an integer number of nanoseconds on a monotonic axis (``time.monotonic_ns`` for the
 real clock). Integers keep the cycle grid exact: deadline_k = origin + k * period never drifts,
-whatever k. Only the executor sleeps, and only to an absolute deadline (STYLE.md habit 2).
+whatever k. Only the executor sleeps, and only to an absolute deadline; the clock is injected,
+so tests run on a simulated one.
 """
 
 from __future__ import annotations

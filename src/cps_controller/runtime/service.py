@@ -8,7 +8,7 @@ One cycle (the executor's body)::
     encode  output_port.currents_frame(...) (and status_frame(...) every status period)
     send    bus.send(frame)
 
-Faults inside the cycle never raise (STYLE.md habit 6):
+Faults inside the cycle never raise (a fault is a flag, a safe output and a counter):
 
 - a bus error (any exception from recv/send: python-can's ``CanError``, but also the remote
   backend's own errors and plain ``OSError``) is counted, raises FaultFlag.RUNTIME_FAULT (the core

@@ -2,7 +2,7 @@
 
 Every cycle records its lateness (wake-up minus deadline) and its compute time, whole and per
 phase (drain, decode, step, encode, send), all integer ns. The ring is allocated once; recording
-writes into it and never grows anything (STYLE.md habit 3). Summaries (min, median, p99, max,
+writes into it and never grows anything (built once, run often). Summaries (min, median, p99, max,
 optionally more quantiles) are computed once per stats interval, off the per-cycle path.
 """
 

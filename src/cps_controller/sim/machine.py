@@ -1,6 +1,7 @@
 """Composition of the simulated machine from a scenario: plant, node, operator, energy meter.
 
-The lead's lockstep simulator calls :func:`build_machine` once, then per cycle the node's and
+The lockstep simulator (:mod:`.lockstep`) and the live plant (:mod:`.live_plant`) call
+:func:`build_machine` once, then per cycle the node's and
 operator's methods (see :mod:`.node`). Nothing here runs in the cycle.
 """
 
