@@ -33,7 +33,7 @@ from typing import Any
 import can
 
 from cps_controller.config import CpsConfig
-from cps_controller.core.types import ControlState, Event, FaultFlag, Outputs
+from cps_controller.core.types import ControlState, Event, FaultFlag, Inputs, Outputs
 from cps_controller.cycle.parts import build_cycle_parts
 from cps_controller.cycle.schedule import status_due
 from cps_controller.sim.injection import FaultSpec, build_plan
@@ -158,25 +158,55 @@ class Lockstep:
         return True
 
     def step(self) -> Outputs:
-        """Run cycle ``self.cycle`` and advance; returns the controller's outputs."""
+        """Run cycle ``self.cycle`` and advance; returns the controller's outputs.
+
+        The order is the module docstring's: machine frames out, controller in / step / out,
+        machine in and integrate, invariants, then the run's records.
+        """
         k = self.cycle
         t = k * self._period_ns * 1e-9
-        machine = self.machine
-        plant = machine.plant
-        node = machine.node
         if self.bus_faults.enabled:
             self.bus_faults.advance(t)
-        wire = self._wire
-        machine_bus = self._machine_bus
-        to_ctrl = 0
-        for sent in node.sense(t):
-            to_ctrl += wire(sent, t, machine_bus)
-        for sent in machine.operator.frames(t, plant.position_m):
-            to_ctrl += wire(sent, t, machine_bus)
+        to_ctrl = self._machine_sends(t)
         down_until = self._bus_down_until_s
         if down_until is not None and t + 1e-9 >= down_until:
             self._bus_down_until_s = down_until = None  # re-opened: a fresh, empty bus
-        bus_down = down_until is not None
+        inputs = self._controller_receives(k, t, to_ctrl, down_until is not None)
+        self.state, outputs, step_events = self.controller.step(self.state, inputs)
+        self._controller_sends(k, t, outputs)
+        node = self.machine.node
+        machine_bus = self._machine_bus
+        for _ in range(self._to_machine):
+            received = machine_bus.recv(0)
+            if received is None:
+                break
+            node.on_frame(received, t)
+        self._to_machine = 0
+        node.advance(t)
+        self.checker.check(k, inputs, outputs)
+        if not k % COUNTER_CHECK_CYCLES:
+            self.check_counters()
+        self._note(t, outputs, step_events)
+        self._record(t, outputs)
+        self.outputs = outputs
+        self.cycle = k + 1
+        return outputs
+
+    def _machine_sends(self, t: float) -> int:
+        """The sensor frames and the joystick frame of time ``t``; returns how many are on the
+        wire towards the controller."""
+        machine = self.machine
+        wire = self._wire
+        machine_bus = self._machine_bus
+        to_ctrl = 0
+        for sent in machine.node.sense(t):
+            to_ctrl += wire(sent, t, machine_bus)
+        for sent in machine.operator.frames(t, machine.plant.position_m):
+            to_ctrl += wire(sent, t, machine_bus)
+        return to_ctrl
+
+    def _controller_receives(self, k: int, t: float, to_ctrl: int, bus_down: bool) -> Inputs:
+        """Drain the controller's endpoint into the input port; the cycle's ``Inputs``."""
         in_port = self.in_port
         # Lockstep in one thread: the virtual bus delivers synchronously, so the other endpoint
         # holds exactly the frames put on the wire this cycle. Receiving that many saves the
@@ -193,7 +223,10 @@ class Lockstep:
         if bus_down:
             self.bus_down_cycles += 1
             inputs = inputs._replace(external_faults=_BUS_ERROR)
-        self.state, outputs, step_events = self.controller.step(self.state, inputs)
+        return inputs
+
+    def _controller_sends(self, k: int, t: float, outputs: Outputs) -> None:
+        """Currents every cycle, status when due; each checked before it goes on the wire."""
         checker = self.checker
         currents = self.out_port.currents_frame(outputs, t)
         checker.check_frame(k, currents)
@@ -204,16 +237,9 @@ class Lockstep:
             if sent_currents:
                 self._send("status", status, t)
         checker.end_cycle(k)
-        for _ in range(self._to_machine):
-            received = machine_bus.recv(0)
-            if received is None:
-                break
-            node.on_frame(received, t)
-        self._to_machine = 0
-        node.advance(t)
-        checker.check(k, inputs, outputs)
-        if not k % COUNTER_CHECK_CYCLES:
-            self.check_counters()
+
+    def _note(self, t: float, outputs: Outputs, step_events: Sequence[Event]) -> None:
+        """Events, state changes and fault bits of the cycle, capped at ``MAX_LISTED``."""
         if step_events:
             room = MAX_LISTED - len(self.events)
             if room >= len(step_events):
@@ -230,6 +256,11 @@ class Lockstep:
                 self.states_seq.append(outputs.state.name)
             self._last_state = outputs.state
         self.fault_union |= outputs.fault_flags
+
+    def _record(self, t: float, outputs: Outputs) -> None:
+        """The energy meter and the per-cycle row of the series (raw SI; report.py converts)."""
+        machine = self.machine
+        plant = machine.plant
         flows = plant.mean_flows_m3_s
         energy = machine.energy
         if self.meter_energy:
@@ -243,9 +274,6 @@ class Lockstep:
                 outputs.currents_ma(), plant.load_force_n, outputs.metering, outputs.state,
                 outputs.fault_flags, energy.cps_j, energy.apv_j, energy.reg_j,
             ))
-        self.outputs = outputs
-        self.cycle = k + 1
-        return outputs
 
     def check_counters(self) -> None:
         """Counters of the controller's port, the plant node and the bus faults never go down."""

@@ -112,14 +112,16 @@ def _split_value(text: str, item: str) -> tuple[str, str | None]:
     return name, (value if sep else None)
 
 
-def parse_fault(text: str) -> FaultSpec:
-    """Parse one spec string (grammar in the module docstring). Raises ScenarioError."""
-    if not isinstance(text, str) or not text.strip():
-        raise _fail(str(text), "empty")
-    spec = text.strip()
-    what, at, when = spec.rpartition("@")
-    if not at or not what:
-        raise _fail(spec, "no '@START' time")
+@dataclass(frozen=True, slots=True)
+class _When:
+    """The ``@START[+DURATION]`` part of a spec, parsed (s)."""
+
+    start_s: float
+    end_s: float
+    has_duration: bool
+
+
+def _parse_when(spec: str, when: str) -> _When:
     start_text, plus, duration_text = when.partition("+")
     start_match = _TIME_RE.fullmatch(start_text)
     if start_match is None:
@@ -127,89 +129,110 @@ def parse_fault(text: str) -> FaultSpec:
     start_s = float(start_match.group(1))
     if not (math.isfinite(start_s) and start_s >= 0.0):
         raise _fail(spec, f"start time {start_text!r} must be >= 0")
-    end_s = math.inf
-    if plus:
-        duration_match = _TIME_RE.fullmatch(duration_text)
-        if duration_match is None:
-            raise _fail(spec, f"duration {duration_text!r} is not a number of seconds")
-        duration_s = float(duration_match.group(1))
-        if not (math.isfinite(duration_s) and duration_s > 0.0):
-            raise _fail(spec, f"duration {duration_text!r} must be > 0")
-        end_s = start_s + duration_s
+    if not plus:
+        return _When(start_s, math.inf, False)
+    duration_match = _TIME_RE.fullmatch(duration_text)
+    if duration_match is None:
+        raise _fail(spec, f"duration {duration_text!r} is not a number of seconds")
+    duration_s = float(duration_match.group(1))
+    if not (math.isfinite(duration_s) and duration_s > 0.0):
+        raise _fail(spec, f"duration {duration_text!r} must be > 0")
+    return _When(start_s, start_s + duration_s, True)
+
+
+def _build(spec: str, when: _When, family: str, target: str, mode: str,
+           value: float = math.nan, one_shot: bool = False) -> FaultSpec:
+    """A spec; a one-shot fault without a duration hits one frame (ends where it starts)."""
+    single = one_shot and not when.has_duration
+    return FaultSpec(spec, family, target, mode, when.start_s,
+                     when.start_s if single else when.end_s, value, single)
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """Parse one spec string (grammar in the module docstring). Raises ScenarioError."""
+    if not isinstance(text, str) or not text.strip():
+        raise _fail(str(text), "empty")
+    spec = text.strip()
+    what, at, when_text = spec.rpartition("@")
+    if not at or not what:
+        raise _fail(spec, "no '@START' time")
+    when = _parse_when(spec, when_text)
     parts = what.split(":")
     head_name, head_value = _split_value(spec, parts[0])
-
-    def build(family: str, target: str, mode: str, value: float = math.nan,
-              one_shot: bool = False) -> FaultSpec:
-        return FaultSpec(spec, family, target, mode, start_s,
-                         start_s if one_shot and not plus else end_s, value,
-                         one_shot and not plus)
-
     if head_name == "joystick_loss" and len(parts) == 1:
         mode = head_value or "drop"
         if mode not in ("drop", "release"):
             raise _fail(spec, f"joystick_loss mode {mode!r} is not drop or release")
-        return build(JOYSTICK_LOSS, "joystick", mode)
+        return _build(spec, when, JOYSTICK_LOSS, "joystick", mode)
     if head_name == "supply_collapse" and len(parts) == 1:
         if head_value is None:
             raise _fail(spec, "supply_collapse needs =PRESSURE (e.g. supply_collapse=60bar)")
         pressure = _number(spec, head_value, "bar", "pressure")
         if not 0.0 <= pressure <= 500.0:
             raise _fail(spec, f"collapse pressure {pressure} bar outside 0..500 bar")
-        return build(SUPPLY_COLLAPSE, "supply", "collapse", pressure)
+        return _build(spec, when, SUPPLY_COLLAPSE, "supply", "collapse", pressure)
     if head_value is not None:
         raise _fail(spec, f"{parts[0]!r} takes no '=' value")
     if head_name in SENSORS and len(parts) == 2:
-        mode, raw = _split_value(spec, parts[1])
-        if mode not in SENSOR_MODES:
-            raise _fail(spec, f"sensor fault {mode!r} is not one of {', '.join(SENSOR_MODES)}")
-        value = math.nan
-        if mode == "drift":
-            if raw is None:
-                raise _fail(spec, "drift needs =RATE (e.g. drift=5bar/s)")
-            value = _number(spec, raw, "bar/s", "drift rate")
-        elif mode == "spikes":
-            if raw is None:
-                raise _fail(spec, "spikes needs =PRESSURE (e.g. spikes=80bar)")
-            value = _number(spec, raw, "bar", "spike amplitude")
-        elif mode == "out_of_range":
-            value = DEFAULT_OUT_OF_RANGE_BAR if raw is None else _number(
-                spec, raw, "bar", "reading")
-        elif raw is not None:
-            raise _fail(spec, f"sensor fault {mode!r} takes no '=' value")
-        return build(SENSOR, head_name, mode, value)
+        return _sensor_fault(spec, when, head_name, parts[1])
     if head_name == "drop" and len(parts) == 2:
-        if parts[1] not in GROUPS:
-            raise _fail(spec, f"group {parts[1]!r} is not one of {', '.join(GROUPS)}")
-        return build(DROP, parts[1], "drop")
+        return _build(spec, when, DROP, _group(spec, parts[1]), "drop")
     if head_name == "e2e" and len(parts) == 3:
-        group = parts[1]
-        if group not in GROUPS:
-            raise _fail(spec, f"group {group!r} is not one of {', '.join(GROUPS)}")
-        mode, raw = _split_value(spec, parts[2])
-        if mode not in E2E_MODES:
-            raise _fail(spec, f"E2E fault {mode!r} is not one of {', '.join(E2E_MODES)}")
-        if mode == "skip":
-            if raw is None:
-                raise _fail(spec, "skip needs =N (counter values skipped, 1..15)")
-            count = _number(spec, raw, "", "skip count")
-            if count != int(count) or not 1 <= count <= 15:
-                raise _fail(spec, f"skip count {raw!r} must be an integer 1..15")
-            return build(E2E, group, mode, count)
-        if raw is not None:
-            raise _fail(spec, f"E2E fault {mode!r} takes no '=' value")
-        return build(E2E, group, mode, one_shot=True)
+        return _e2e_fault(spec, when, _group(spec, parts[1]), parts[2])
     if head_name == "send_error" and len(parts) == 2:
         if parts[1] not in OUTPUT_GROUPS:
             raise _fail(spec, f"send_error group {parts[1]!r} is not currents or status")
-        return build(SEND_ERROR, parts[1], "send_error")
+        return _build(spec, when, SEND_ERROR, parts[1], "send_error")
     if head_name == "valve" and len(parts) == 3:
         if parts[1] not in VALVES:
             raise _fail(spec, f"valve {parts[1]!r} is not one of {', '.join(VALVES)}")
         if parts[2] not in ("stuck_open", "stuck_closed"):
             raise _fail(spec, f"valve fault {parts[2]!r} is not stuck_open or stuck_closed")
-        return build(VALVE, parts[1], parts[2])
+        return _build(spec, when, VALVE, parts[1], parts[2])
     raise _fail(spec, f"unknown fault {what!r}")
+
+
+def _group(spec: str, group: str) -> str:
+    if group not in GROUPS:
+        raise _fail(spec, f"group {group!r} is not one of {', '.join(GROUPS)}")
+    return group
+
+
+def _sensor_fault(spec: str, when: _When, sensor: str, item: str) -> FaultSpec:
+    mode, raw = _split_value(spec, item)
+    if mode not in SENSOR_MODES:
+        raise _fail(spec, f"sensor fault {mode!r} is not one of {', '.join(SENSOR_MODES)}")
+    value = math.nan
+    if mode == "drift":
+        if raw is None:
+            raise _fail(spec, "drift needs =RATE (e.g. drift=5bar/s)")
+        value = _number(spec, raw, "bar/s", "drift rate")
+    elif mode == "spikes":
+        if raw is None:
+            raise _fail(spec, "spikes needs =PRESSURE (e.g. spikes=80bar)")
+        value = _number(spec, raw, "bar", "spike amplitude")
+    elif mode == "out_of_range":
+        value = DEFAULT_OUT_OF_RANGE_BAR if raw is None else _number(
+            spec, raw, "bar", "reading")
+    elif raw is not None:
+        raise _fail(spec, f"sensor fault {mode!r} takes no '=' value")
+    return _build(spec, when, SENSOR, sensor, mode, value)
+
+
+def _e2e_fault(spec: str, when: _When, group: str, item: str) -> FaultSpec:
+    mode, raw = _split_value(spec, item)
+    if mode not in E2E_MODES:
+        raise _fail(spec, f"E2E fault {mode!r} is not one of {', '.join(E2E_MODES)}")
+    if mode == "skip":
+        if raw is None:
+            raise _fail(spec, "skip needs =N (counter values skipped, 1..15)")
+        count = _number(spec, raw, "", "skip count")
+        if count != int(count) or not 1 <= count <= 15:
+            raise _fail(spec, f"skip count {raw!r} must be an integer 1..15")
+        return _build(spec, when, E2E, group, mode, count)
+    if raw is not None:
+        raise _fail(spec, f"E2E fault {mode!r} takes no '=' value")
+    return _build(spec, when, E2E, group, mode, one_shot=True)
 
 
 def parse_faults(texts: list[str] | tuple[str, ...], source: str = "") -> list[FaultSpec]:
