@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import structlog
@@ -50,4 +51,19 @@ def test_level_filters_and_stderr_is_followed(capsys: pytest.CaptureFixture[str]
     log.warning("shown", what="x")
     err = capsys.readouterr().err
     assert "not_shown" not in err and "shown" in err
+    configure_logging("info", "auto")
+
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
+
+
+@pytest.mark.parametrize(("extra", "shown"), [([], False), (["--log-level", "info"], True)])
+def test_run_takes_the_configs_logging_level_unless_the_command_line_gives_one(
+        extra: list[str], shown: bool, capsys: pytest.CaptureFixture[str]) -> None:
+    """[logging] level = "error" silences run's info lines; --log-level info wins over it."""
+    status = main([*extra, "run", "--config", str(CONFIG), "--set", "logging.level=error",
+                   "--interface", "virtual", "--channel", f"test-cli-logging-{shown}",
+                   "--max-cycles", "5", "--no-rt"])
+    assert status == 0
+    assert ("controller_ready" in capsys.readouterr().err) is shown
     configure_logging("info", "auto")

@@ -50,5 +50,21 @@ def configure_logging(
         ],
         wrapper_class=structlog.make_filtering_bound_logger(LEVELS.get(level, logging.INFO)),
         logger_factory=structlog.PrintLoggerFactory(file=_CurrentStderr()),  # type: ignore[arg-type]
-        cache_logger_on_first_use=True,
+        # Not cached: run and plant reconfigure from the config's [logging] after parsing, and
+        # nothing logs per cycle, so the lookup per event costs nothing that matters.
+        cache_logger_on_first_use=False,
     )
+
+
+def configure_from_config(level: str, fmt: Literal["auto", "console", "json"],
+                          cli_level: str | None, cli_format: str | None) -> None:
+    """Logging as a parameter file's ``[logging]`` says, where the command line said nothing
+    (``--log-level``/``--log-format`` win). Call before the command logs anything: structlog
+    caches a logger's configuration at its first use."""
+    if cli_level is not None and cli_format is not None:
+        return
+    configure_logging(cli_level or level, _FORMATS.get(cli_format or "", fmt))
+
+
+_FORMATS: dict[str, Literal["auto", "console", "json"]] = {
+    "auto": "auto", "console": "console", "json": "json"}

@@ -32,11 +32,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"cps-controller {__version__}")
     parser.add_argument(
-        "--log-level", default="info", choices=["debug", "info", "warning", "error"]
+        "--log-level", default=None, choices=["debug", "info", "warning", "error"],
+        help="default info; run and plant take the config's [logging] level when not given",
     )
     parser.add_argument(
-        "--log-format", default="auto", choices=["auto", "console", "json"],
-        help="auto: console on a terminal, JSON lines otherwise",
+        "--log-format", default=None, choices=["auto", "console", "json"],
+        help="auto (default): console on a terminal, JSON lines otherwise; run and plant take "
+        "the config's [logging] format when not given",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
@@ -49,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (also used by tests)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    configure_logging(args.log_level, args.log_format)
+    configure_logging(args.log_level or "info", args.log_format or "auto")
     try:
         status: int = args.func(args)
     except CpsError as err:

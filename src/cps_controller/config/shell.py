@@ -94,6 +94,9 @@ class RuntimeConfig(_Model):
 
 
 class LoggingConfig(_Model):
+    """Logging of the long-running commands (``run``, ``plant``): level and rendering, used
+    when the command line gives no ``--log-level`` / ``--log-format`` (those win)."""
+
     level: Literal["debug", "info", "warning", "error"] = "info"
     format: Literal["auto", "console", "json"] = "auto"
 

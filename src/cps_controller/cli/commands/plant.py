@@ -18,6 +18,7 @@ import structlog
 from cps_controller.canio.buses import open_bus
 from cps_controller.canio.contract import Contract
 from cps_controller.cli.busargs import add_bus_arguments, with_bus
+from cps_controller.cli.logsetup import configure_from_config
 from cps_controller.cycle.parts import characteristic_from_config
 from cps_controller.runtime.build import make_executor
 from cps_controller.runtime.rtsetup import RealtimeSession
@@ -53,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(find_scenario(args.scenario), args.scenario_overrides)
     cfg = with_bus(load_machine_config(scenario, args.config, args.overrides),
                    args.interface, args.channel)
+    configure_from_config(cfg.logging.level, cfg.logging.format, args.log_level, args.log_format)
     contract = Contract.from_config(cfg)
     machine = build_machine(scenario, cfg, contract, characteristic_from_config(cfg))
     duration_s = scenario.duration_s if args.duration is None else args.duration

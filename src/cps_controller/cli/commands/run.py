@@ -17,6 +17,7 @@ import numpy as np
 import structlog
 
 from cps_controller.cli.busargs import add_bus_arguments, with_bus
+from cps_controller.cli.logsetup import configure_from_config
 from cps_controller.config import load_config
 from cps_controller.errors import CpsError
 from cps_controller.runtime.build import build_service
@@ -51,6 +52,7 @@ def dump_timing(path: Path, stats: CycleStats) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = with_bus(load_config(args.config, args.overrides), args.interface, args.channel)
+    configure_from_config(cfg.logging.level, cfg.logging.format, args.log_level, args.log_format)
     service = build_service(cfg)  # raises CpsError before any cycle: exit 2 via the CLI
     log.info("controller_ready", config=str(args.config), name=cfg.name,
              interface=cfg.bus.interface, channel=cfg.bus.channel,
