@@ -8,5 +8,6 @@
 - :mod:`.rtsetup`: SCHED_FIFO, affinity, mlockall, timer slack, cpu_dma_latency, gc pause.
 - :mod:`.service`: ``ControllerService``: drain, decode, step, encode, send; bus recovery;
   zero currents on stop.
-- :mod:`.wiring`: ``build_service(cfg)``: validates everything and wires the live service.
+- :mod:`.build`: ``build_service(cfg)``: the cycle's parts plus the executor, the service
+  timing and the bus, validated before the first cycle.
 """

@@ -34,12 +34,10 @@ import can
 
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import ControlState, Event, FaultFlag, Inputs, Outputs
-from cps_controller.cycle.parts import build_cycle_parts
 from cps_controller.cycle.schedule import status_due
-from cps_controller.sim.injection import FaultSpec, build_plan
-from cps_controller.sim.machine import build_machine
+from cps_controller.sim.build import build_lockstep
+from cps_controller.sim.injection import FaultSpec
 from cps_controller.sim.report import build_series, build_summary
-from cps_controller.sim.runs import scenario_faults
 from cps_controller.sim.scenario import Scenario
 
 _channel_numbers = itertools.count()
@@ -87,21 +85,14 @@ class Lockstep:
     ) -> None:
         self.scenario = scenario
         self.cfg = cfg
-        self.parts = parts = build_cycle_parts(cfg)
-        self.contract = contract = parts.contract
-        self.characteristic = characteristic = parts.characteristic
+        built = build_lockstep(scenario, cfg, faults)
+        self.parts = parts = built.cycle
+        self.contract = parts.contract
+        self.characteristic = parts.characteristic
         self.controller = parts.controller
-        self.machine = machine = build_machine(scenario, cfg, contract, characteristic)
-        specs = scenario_faults(scenario, faults)
-        self.plan = plan = build_plan(specs, contract,
-                                      max_current_ma=cfg.valves.max_current_ma,
-                                      seed=cfg.plant.seed if cfg.plant is not None else 0)
-        if plan.plant:
-            machine.node.faults = plan.plant
-        if plan.joystick_loss_s is not None and plan.joystick_loss_s < machine.operator.loss_time_s:
-            machine.operator.loss_time_s = plan.joystick_loss_s
-            machine.operator.loss_mode = plan.joystick_loss_mode
-        self.bus_faults = plan.bus
+        self.machine = built.machine
+        self.plan = built.plan
+        self.bus_faults = built.plan.bus
         self.in_port = parts.input_port
         self.out_port = parts.output_port
         self.checker = parts.invariant_checker()
