@@ -45,7 +45,7 @@ BAD_VALUES = [
     ("timeouts.chamber_first_frame_ms=-5", "chamber_first_frame_ms", "greater than or equal to 0"),
     ("valves.characteristic='map'", "map_file", "needs map_file"),
     ("valves.characteristic='spool'", "valves.characteristic", "'ideal' or 'map'"),
-    ("cylinder.colour='red'", "cylinder.colour", "Extra inputs are not permitted"),
+    ("cylinder.colour='red'", "cylinder.colour", "unknown key 'colour'"),
     ("joystick.max_velocity_mm_s='fast'", "max_velocity_mm_s", "valid number"),
     ("can.roles.pressure_q='X.Y'", "pressure_q", "unknown roles"),
 ]
@@ -53,11 +53,13 @@ BAD_VALUES = [
 
 @pytest.mark.parametrize(("override", "where", "expected"), BAD_VALUES)
 def test_bad_value_names_field_and_expectation(override: str, where: str, expected: str) -> None:
-    """A physically or syntactically wrong value fails at load naming the field and the rule."""
+    """A physically or syntactically wrong value fails at load naming the field and the rule,
+    and blames the --set override that gave it (not the file, which is fine)."""
     with pytest.raises(ConfigError) as info:
         load_config(PAPER, [override])
     text = str(info.value)
-    assert str(PAPER) in text
+    assert f"--set {override}" in text
+    assert str(PAPER) not in text
     assert where in text
     assert expected in text
 
@@ -108,3 +110,46 @@ def test_missing_section_is_named(tmp_path: Path) -> None:
     path.write_text('name = "x"\n', encoding="utf-8")
     with pytest.raises(ConfigError, match="cylinder: Field required"):
         load_config(path)
+
+
+def test_a_bad_value_in_the_file_names_the_file_and_its_line(tmp_path: Path) -> None:
+    """The same bad value written in the file: the error names the file and the key's line."""
+    lines = PAPER.read_text(encoding="utf-8").splitlines()
+    number = next(i for i, line in enumerate(lines, start=1)
+                  if line.startswith("max_current_ma"))
+    lines[number - 1] = "max_current_ma = -3.0"
+    path = tmp_path / "bad.toml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_config(path, [])
+    assert str(info.value).startswith(f"{path}:{number}: valves.max_current_ma = -3.0:")
+
+
+@pytest.mark.parametrize(("override", "near"), [
+    ("valve.max_current_ma=1500", "'valves'"),
+    ("valves.max_curent_ma=1500", "'max_current_ma'"),
+    ("transitions.enable=false", "'enabled'"),
+])
+def test_an_unknown_key_suggests_the_nearest_valid_keys(override: str, near: str) -> None:
+    """A misspelt key: 'unknown key', the override named, and 'did you mean' the close keys."""
+    with pytest.raises(ConfigError) as info:
+        load_config(PAPER, [override])
+    text = str(info.value)
+    assert text.startswith(f"--set {override}:") and "unknown key" in text
+    assert "did you mean" in text and near in text
+
+
+def test_a_scenario_given_as_the_parameter_file_says_so_in_one_line() -> None:
+    """config check of a scenario file: one line saying it is a scenario, how to use it."""
+    with pytest.raises(ConfigError) as info:
+        load_config(ROOT / "config" / "scenarios" / "compressive.toml")
+    text = str(info.value)
+    assert "a scenario file, not a parameter file" in text and "\n" not in text
+
+
+@pytest.mark.parametrize("key", ["supply.tank_pressure_bar", "supply.supply_pressure_bar"])
+def test_a_line_pressure_below_half_a_bar_is_refused_as_not_absolute(key: str) -> None:
+    """0.3 bar for the tank (or supply) is a gauge value: refused with the hint that pressures
+    are absolute."""
+    with pytest.raises(ConfigError, match="pressures are absolute"):
+        load_config(PAPER, [f"{key}=0.3"])

@@ -170,3 +170,27 @@ def test_inertia_toggles_without_management_and_not_with_it() -> None:
     assert toggles(unmanaged) > 20
     assert toggles(managed) <= 3
     assert managed.summary["velocity_rms_error_mm_s"] < unmanaged.summary["velocity_rms_error_mm_s"]
+
+
+def test_a_parameter_file_given_as_the_scenario_says_so_in_one_line() -> None:
+    """simulate config/paper_simulation.toml: one line saying it is a parameter file."""
+    from cps_controller.errors import ScenarioError
+    from cps_controller.sim.scenario import load_scenario
+
+    path = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    text = str(info.value)
+    assert "a parameter file, not a scenario" in text and "--config" in text
+    assert "\n" not in text
+
+
+def test_a_set_error_in_a_scenario_run_names_the_override_and_suggests_a_key() -> None:
+    """simulate compressive --set valve.x=1: the override is named, with 'did you mean'."""
+    from cps_controller.errors import ScenarioError
+    from cps_controller.sim.runs import load_run
+
+    with pytest.raises(ScenarioError) as info:
+        load_run("compressive", ["valve.max_current_ma=1500"])
+    text = str(info.value)
+    assert "--set valve.max_current_ma=1500" in text and "did you mean 'valves'" in text

@@ -8,7 +8,8 @@ at load with the field path, the value and what was expected (``ConfigError``). 
 absolute (bar a): cavitation is an absolute pressure near zero.
 
 - :mod:`.models`: the sections (``CpsConfig`` and its parts);
-- :mod:`.loading`: TOML, ``--set`` overrides, validation (``load_config``).
+- :mod:`.loading`: TOML, ``--set`` overrides, validation (``load_config``);
+- :mod:`.diagnostics`: errors that name the override or the file's line, and suggest keys.
 """
 
 from cps_controller.config.control import (
@@ -28,13 +29,14 @@ from cps_controller.config.control import (
     ValveCharacteristic,
     ValvesConfig,
 )
+from cps_controller.config.diagnostics import Override, describe_validation_error
 from cps_controller.config.loading import (
     apply_overrides,
     config_from_dict,
-    format_validation_error,
     load_config,
     parse_override,
     read_toml,
+    read_toml_text,
 )
 from cps_controller.config.models import CpsConfig, dither_period_cycles
 from cps_controller.config.shell import (
@@ -60,6 +62,7 @@ __all__ = [
     "FaultsConfig",
     "JoystickConfig",
     "LoggingConfig",
+    "Override",
     "PlantConfig",
     "RuntimeConfig",
     "SensorFaultPolicy",
@@ -71,9 +74,10 @@ __all__ = [
     "ValvesConfig",
     "apply_overrides",
     "config_from_dict",
+    "describe_validation_error",
     "dither_period_cycles",
-    "format_validation_error",
     "load_config",
     "parse_override",
     "read_toml",
+    "read_toml_text",
 ]

@@ -113,6 +113,11 @@ class ValvesConfig(_Model):
         return self.response_time_ms * MS_TO_S
 
 
+#: Supply and tank are lines at or above the atmosphere: below this (bar a) a value can only be
+#: a gauge pressure given by mistake.
+MIN_ABSOLUTE_LINE_PRESSURE_BAR = 0.5
+
+
 class SupplySource(StrEnum):
     """Where p_S and p_T come from."""
 
@@ -129,6 +134,14 @@ class SupplyConfig(_Model):
 
     @model_validator(mode="after")
     def _supply_above_tank(self) -> SupplyConfig:
+        for name in ("supply_pressure_bar", "tank_pressure_bar"):
+            value = getattr(self, name)
+            if value < MIN_ABSOLUTE_LINE_PRESSURE_BAR:
+                raise ValueError(
+                    f"{name} = {value} is below {MIN_ABSOLUTE_LINE_PRESSURE_BAR} bar: pressures "
+                    f"are absolute (bar a; the atmosphere is about 1.0), so a tank open to the "
+                    f"atmosphere is tank_pressure_bar = 1.0"
+                )
         if self.tank_pressure_bar >= self.supply_pressure_bar:
             raise ValueError(
                 f"tank_pressure_bar = {self.tank_pressure_bar} must be below "

@@ -250,7 +250,7 @@ def load_machine_config(scenario: Scenario, config: Path | None,
                         overrides: list[str]) -> CpsConfig:
     if config is None:
         return scenario.load_parameters(overrides)
-    return load_config(config, [*scenario.overrides, *overrides])
+    return load_config(config, scenario.parameter_overrides(overrides))
 
 
 def write_report(path: Path, report: dict[str, Any]) -> None:

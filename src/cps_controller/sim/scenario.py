@@ -9,17 +9,19 @@ rejected, frozen). ``config`` names the parameter file relative to the scenario 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from cps_controller.config import (
     CpsConfig,
+    Override,
     apply_overrides,
-    format_validation_error,
+    describe_validation_error,
     load_config,
-    read_toml,
+    read_toml_text,
 )
 from cps_controller.errors import ConfigError, ScenarioError
 from cps_controller.plant.loads import Breakpoint, GravityLoad, RampProfile
@@ -168,12 +170,20 @@ class Scenario(_Model):
             return self.config
         return (self.source_path.resolve().parent / self.config).resolve()
 
+    def parameter_overrides(self, extra: Sequence[str] = ()) -> list[Override]:
+        """The file's own ``overrides`` (named as the file's), then ``extra`` (``--set``)."""
+        own = [Override(text, f"{self.source_path} overrides") for text in self.overrides]
+        return [*own, *(Override(text) for text in extra)]
+
     def load_parameters(self, extra_overrides: list[str] | None = None) -> CpsConfig:
-        """The scenario's parameter set with its overrides, then ``extra_overrides``, applied."""
+        """The scenario's parameter set with its overrides, then ``extra_overrides``, applied.
+
+        An error names the parameter file (and line) or the override that caused it.
+        """
         try:
-            cfg = load_config(self.config_path, [*self.overrides, *(extra_overrides or [])])
+            cfg = load_config(self.config_path, self.parameter_overrides(extra_overrides or []))
         except ConfigError as err:
-            raise ScenarioError(f"{self.source_path}: config {self.config}: {err}") from err
+            raise ScenarioError(f"scenario {self.name} ({self.source_path}): {err}") from err
         if cfg.plant is None:
             raise ScenarioError(
                 f"{self.source_path}: config {self.config} has no [plant] section to simulate"
@@ -224,14 +234,21 @@ def load_scenario(path: Path | str, overrides: list[str] | None = None) -> Scena
     Raises ScenarioError naming the file and the field at fault.
     """
     path = Path(path)
+    items = [Override(text, "--scenario-set") for text in overrides or []]
     try:
-        data: dict[str, Any] = apply_overrides(read_toml(path), overrides or [])
+        text, data = read_toml_text(path)
+        if "trajectory" not in data and any(key in data for key in ("cylinder", "valves")):
+            raise ScenarioError(
+                f"{path}: a parameter file, not a scenario; give a scenario (for example "
+                f"compressive) and this file with --config {path}")
+        data = apply_overrides(data, items)
     except ConfigError as err:
         raise ScenarioError(f"scenario {err}") from err
     try:
         return Scenario.model_validate({**data, "source_path": path})
     except ValidationError as err:
-        raise ScenarioError(format_validation_error(str(path), err)) from err
+        raise ScenarioError(describe_validation_error(
+            str(path), err, Scenario, overrides=items, text=text)) from err
 
 
 def scenario_search_dirs() -> list[Path]:
