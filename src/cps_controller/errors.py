@@ -11,6 +11,7 @@ that matches its meaning, so callers may catch either::
      +-- BusError             (OSError)       a CAN backend could not be opened or failed
      |    +-- BusUnavailableError             the backend does not exist on this host
      +-- LogFileError         (OSError)       a CAN log cannot be read or written
+     +-- OutputError          (OSError)       an output file or folder cannot be written
      +-- InvariantViolation   (AssertionError) a safety invariant was broken (simulate/replay)
 
 Errors are raised only during set-up and teardown; inside a control cycle faults become flags,
@@ -50,6 +51,11 @@ class BusUnavailableError(BusError):
 
 class LogFileError(CpsError, OSError):
     """A CAN log file cannot be read or written; the message names the file and position."""
+
+
+class OutputError(CpsError, OSError):
+    """An output (file or folder) cannot be written, or would overwrite an input; the message
+    names the path and the reason."""
 
 
 class InvariantViolation(CpsError, AssertionError):

@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +21,8 @@ from cps_controller.canio.port import InputPort
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import FaultFlag
 from cps_controller.cycle.invariants import InvariantChecker
+from cps_controller.errors import OutputError
+from cps_controller.files import atomic_path, make_folder, reason
 from cps_controller.sim.scenario import Scenario
 from cps_controller.units import M3_S_TO_L_MIN, PA_TO_BAR
 
@@ -112,17 +115,32 @@ def build_summary(
     }
 
 
-def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = True) -> list[Path]:
-    """traffic.blf, series.csv, summary.json and (with matplotlib) figure.png in ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+@dataclass(frozen=True, slots=True)
+class Written:
+    """What :func:`write_outputs` wrote, and what it removed (a stale figure)."""
+
+    files: list[Path]
+    removed: list[Path]
+
+
+def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = True) -> Written:
+    """traffic.blf, series.csv, summary.json and (with matplotlib) figure.png in ``out_dir``.
+
+    Each file is written under a temporary name and renamed when complete. Without a figure,
+    a figure.png of an earlier run is removed, so the folder never mixes two runs' outputs.
+    Raises OutputError naming the path and the reason (unwritable folder, full disk ...).
+    """
+    make_folder(out_dir)
     written: list[Path] = []
+    removed: list[Path] = []
     blf_path = out_dir / "traffic.blf"
-    with can.BLFWriter(blf_path) as writer:
+    with atomic_path(blf_path) as temporary, can.BLFWriter(temporary) as writer:
         for msg in result.frames:
             writer.on_message_received(msg)
     written.append(blf_path)
     csv_path = out_dir / "series.csv"
-    with csv_path.open("w", newline="", encoding="utf-8") as handle:
+    with atomic_path(csv_path) as temporary, temporary.open("w", newline="",
+                                                            encoding="utf-8") as handle:
         out = csv.writer(handle)
         out.writerow(SERIES_KEYS)
         columns = [result.series[key] for key in SERIES_KEYS]
@@ -130,19 +148,33 @@ def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = Tru
             out.writerow([f"{v:.6g}" for v in row])
     written.append(csv_path)
     summary_path = out_dir / "summary.json"
-    summary_path.write_text(json.dumps(result.summary, indent=2, default=str) + "\n",
-                            encoding="utf-8")
+    with atomic_path(summary_path) as temporary:
+        temporary.write_text(json.dumps(result.summary, indent=2, default=str) + "\n",
+                             encoding="utf-8")
     written.append(summary_path)
-    if figure:
-        try:
-            from cps_controller.sim.plots import write_figure
-        except ImportError:  # pragma: no cover - matplotlib is the plots extra
-            return written
-        fig_path = out_dir / "figure.png"
-        try:
-            write_figure(result.series, fig_path, f"{result.scenario.name}: "
-                         f"{result.scenario.description}")
-        except ImportError:
-            return written
+    fig_path = out_dir / "figure.png"
+    if figure and _write_figure(result, fig_path):
         written.append(fig_path)
-    return written
+    elif fig_path.exists():
+        try:
+            fig_path.unlink()
+        except OSError as err:
+            raise OutputError(f"{fig_path}: a figure of an earlier run cannot be removed: "
+                              f"{reason(err)}") from err
+        removed.append(fig_path)
+    return Written(written, removed)
+
+
+def _write_figure(result: SimulationResult, path: Path) -> bool:
+    """figure.png with the paper's panels; False where matplotlib (the plots extra) is absent."""
+    try:
+        from cps_controller.sim.plots import write_figure
+    except ImportError:  # pragma: no cover - matplotlib is the plots extra
+        return False
+    try:
+        with atomic_path(path) as temporary:
+            write_figure(result.series, temporary, f"{result.scenario.name}: "
+                         f"{result.scenario.description}")
+    except ImportError:
+        return False
+    return True

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from cps_controller.config import CpsConfig
+from cps_controller.errors import ScenarioError
 from cps_controller.sim.injection import FaultSpec, parse_fault, parse_faults
 from cps_controller.sim.scenario import Scenario, find_scenario, load_scenario
 
@@ -41,5 +42,11 @@ def scenario_faults(scenario: Scenario, extra: Sequence[str | FaultSpec] = ()) -
     specs = parse_faults(list(scenario.faults), source=str(scenario.source_path))
     for item in extra:
         specs.append(item if isinstance(item, FaultSpec) else parse_fault(item))
+    for spec in specs:
+        if spec.start_s >= scenario.duration_s:
+            raise ScenarioError(
+                f"fault {spec.text!r} starts at {spec.start_s:g} s, not before the end of "
+                f"scenario {scenario.name} ({scenario.duration_s:g} s): it would never act; "
+                f"start it earlier or lengthen the run (--set scenario.duration_s=...)")
     return specs
 

@@ -14,10 +14,11 @@ from typing import Any
 import structlog
 
 from cps_controller.cli.progress import ProgressBar
+from cps_controller.files import make_folder
 from cps_controller.sim.injection.spec import __doc__ as _GRAMMAR_DOC
 from cps_controller.sim.lockstep import run_lockstep
 from cps_controller.sim.report import write_outputs
-from cps_controller.sim.runs import load_run
+from cps_controller.sim.runs import load_run, scenario_faults
 
 log = structlog.get_logger("cps_controller.simulate")
 
@@ -89,13 +90,17 @@ def summary_table(summary: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     scenario, cfg = load_run(args.scenario, args.overrides, args.config)
+    scenario_faults(scenario, list(args.inject))  # a bad or late --inject fails before the run
     out_dir = args.out if args.out is not None else Path("runs") / scenario.name
+    make_folder(out_dir)  # an unwritable folder fails before the run, not after it
     bar = ProgressBar(scenario.duration_s, f"simulate {scenario.name}")
     result = run_lockstep(scenario, cfg, faults=list(args.inject), progress=bar.update)
     bar.close()
     written = write_outputs(result, out_dir, figure=not args.no_figure)
     print(summary_table(result.summary))
-    print(f"wrote {', '.join(str(p) for p in written)}")
+    print(f"wrote {', '.join(str(p) for p in written.files)}")
+    for path in written.removed:
+        print(f"removed {path} (a figure of an earlier run; --no-figure wrote none)")
     violations = result.summary["invariant_violations"]
     log.info("simulation_finished", scenario=scenario.name, out_dir=str(out_dir),
              invariant_violations=violations, speed_factor=result.summary["speed_factor"])
