@@ -28,7 +28,7 @@ def test_random_faults_are_valid_specs_of_bounded_duration() -> None:
     """Every fault the soak draws parses and ends (so the drive can recover between faults)."""
     import random
 
-    from cps_controller.sim.injection import parse_fault
+    from cps_controller.sim.injection.spec import parse_fault
 
     rng = random.Random(3)
     for k in range(500):

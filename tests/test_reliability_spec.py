@@ -11,7 +11,9 @@ from cps_controller.canio.contract import Accepted, Contract, Rejected
 from cps_controller.config import load_config
 from cps_controller.errors import ScenarioError
 from cps_controller.plant.machine_faults import PlantFaults, SensorFault, SupplyCollapse, ValveStuck
-from cps_controller.sim.injection import BusFaults, build_plan, parse_fault, parse_faults
+from cps_controller.sim.injection.bus import BusFaults
+from cps_controller.sim.injection.plan import build_plan
+from cps_controller.sim.injection.spec import parse_fault, parse_faults
 from cps_controller.sim.lockstep import run_lockstep
 from cps_controller.sim.runs import load_run
 from test_reliability_invariants import CONFIG

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from cps_controller.config import CpsConfig
+if TYPE_CHECKING:
+    from cps_controller.config import CpsConfig
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

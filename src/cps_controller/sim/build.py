@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 from cps_controller.config import CpsConfig
 from cps_controller.cycle.parts import CycleParts, build_cycle_parts
-from cps_controller.sim.injection import FaultPlan, FaultSpec, build_plan
+from cps_controller.sim.injection.plan import FaultPlan, build_plan
+from cps_controller.sim.injection.spec import FaultSpec
 from cps_controller.sim.machine import Machine, build_machine
 from cps_controller.sim.runs import scenario_faults
 from cps_controller.sim.scenario import Scenario

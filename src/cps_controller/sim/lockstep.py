@@ -36,7 +36,7 @@ from cps_controller.config import CpsConfig
 from cps_controller.core.types import ControlState, Event, FaultFlag, Inputs, Outputs
 from cps_controller.cycle.schedule import status_due
 from cps_controller.sim.build import build_lockstep
-from cps_controller.sim.injection import FaultSpec
+from cps_controller.sim.injection.spec import FaultSpec
 from cps_controller.sim.report import build_series, build_summary
 from cps_controller.sim.scenario import Scenario
 

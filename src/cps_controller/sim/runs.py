@@ -12,7 +12,7 @@ from pathlib import Path
 
 from cps_controller.config import CpsConfig
 from cps_controller.errors import ScenarioError
-from cps_controller.sim.injection import FaultSpec, parse_fault, parse_faults
+from cps_controller.sim.injection.spec import FaultSpec, parse_fault, parse_faults
 from cps_controller.sim.scenario import Scenario, find_scenario, load_scenario
 
 

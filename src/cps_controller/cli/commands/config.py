@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from cps_controller.config import CpsConfig, dither_period_cycles, load_config
+if TYPE_CHECKING:
+    from cps_controller.config import CpsConfig
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -28,6 +29,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def derived_values(cfg: CpsConfig) -> dict[str, Any]:
     """SI values and the figures derived from them that an engineer checks first."""
+    from cps_controller.config import dither_period_cycles
+
     a_p = cfg.cylinder.piston_area_m2
     a_r = cfg.cylinder.rod_area_m2
     p_s = cfg.supply.supply_pressure_pa
@@ -57,6 +60,8 @@ def derived_values(cfg: CpsConfig) -> dict[str, Any]:
 
 
 def run_check(args: argparse.Namespace) -> int:
+    from cps_controller.config import load_config
+
     cfg = load_config(args.file, args.overrides)
     resolved = cfg.model_dump(mode="json")
     derived = derived_values(cfg)

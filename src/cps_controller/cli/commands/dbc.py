@@ -13,10 +13,6 @@ from typing import Any
 
 import structlog
 
-from cps_controller.canio.busload import WARN_LOAD, contract_bus_load
-from cps_controller.canio.contract import Contract, default_dbc_path, load_database
-from cps_controller.config import load_config
-
 DEFAULT_BITRATE = 1_000_000
 
 
@@ -42,10 +38,14 @@ def register(subparsers: Any) -> None:
 def _add_source(parser: argparse.ArgumentParser) -> None:
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--config", type=Path, help="parameter file (its DBC and roles)")
-    source.add_argument("--dbc", type=Path, help=f"DBC file (default {default_dbc_path()})")
+    source.add_argument("--dbc", type=Path, help="DBC file (default: the shipped dbc/cps.dbc)")
 
 
 def run_busload(args: argparse.Namespace) -> int:
+    from cps_controller.canio.busload import WARN_LOAD, contract_bus_load
+    from cps_controller.canio.contract import default_dbc_path, load_database
+    from cps_controller.config import load_config
+
     bitrate = args.bitrate
     if args.config is not None:
         cfg = load_config(args.config)
@@ -74,6 +74,9 @@ def run_busload(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
+    from cps_controller.canio.contract import Contract, default_dbc_path
+    from cps_controller.config import load_config
+
     if args.config is not None:
         contract = Contract.from_config(load_config(args.config))
     else:

@@ -20,9 +20,6 @@ from pathlib import Path
 from typing import Any
 
 from cps_controller.cli.buildinfo import build_kind, compiled_modules
-from cps_controller.config import load_config
-from cps_controller.runtime.build import LoopSettings
-from cps_controller.runtime.rtsetup import CPU_DMA_LATENCY_PATH
 
 ARPHRD_CAN = 280  # /sys/class/net/<if>/type of a CAN interface (linux/if_arp.h)
 
@@ -92,6 +89,8 @@ def probe_sched_fifo(priority: int) -> dict[str, Any]:
 
 
 def memory_facts() -> dict[str, Any]:
+    from cps_controller.runtime.rtsetup import CPU_DMA_LATENCY_PATH
+
     soft, hard = resource.getrlimit(resource.RLIMIT_MEMLOCK)
     return {
         "rlimit_memlock": [_limit(soft), _limit(hard)],
@@ -156,6 +155,9 @@ def can_interfaces(sys_root: Path = Path("/sys"),
 
 def would_use(config: Path, overrides: list[str]) -> dict[str, Any]:
     """What ``run --config`` would configure (no bus is opened)."""
+    from cps_controller.config import load_config
+    from cps_controller.runtime.build import LoopSettings
+
     cfg = load_config(config, overrides)
     settings = LoopSettings.from_config(cfg)
     return {

@@ -15,16 +15,8 @@ from types import FrameType
 
 import structlog
 
-from cps_controller.canio.buses import open_bus
-from cps_controller.canio.contract import Contract
 from cps_controller.cli.busargs import add_bus_arguments, with_bus
 from cps_controller.cli.logsetup import configure_from_config
-from cps_controller.cycle.parts import characteristic_from_config
-from cps_controller.runtime.build import make_executor
-from cps_controller.runtime.rtsetup import RealtimeSession
-from cps_controller.sim.live_plant import LivePlant, load_machine_config, write_report
-from cps_controller.sim.machine import build_machine
-from cps_controller.sim.scenario import find_scenario, load_scenario
 
 log = structlog.get_logger("cps_controller.plant")
 
@@ -51,6 +43,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
+    from cps_controller.canio.buses import open_bus
+    from cps_controller.canio.contract import Contract
+    from cps_controller.cycle.parts import characteristic_from_config
+    from cps_controller.runtime.build import make_executor
+    from cps_controller.runtime.rtsetup import RealtimeSession
+    from cps_controller.sim.live_plant import LivePlant, load_machine_config, write_report
+    from cps_controller.sim.machine import build_machine
+    from cps_controller.sim.scenario import find_scenario, load_scenario
+
     scenario = load_scenario(find_scenario(args.scenario), args.scenario_overrides)
     cfg = with_bus(load_machine_config(scenario, args.config, args.overrides),
                    args.interface, args.channel)

@@ -12,17 +12,16 @@ import argparse
 import signal
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
-import numpy as np
 import structlog
 
 from cps_controller.cli.busargs import add_bus_arguments, with_bus
 from cps_controller.cli.logsetup import configure_from_config
-from cps_controller.config import load_config
 from cps_controller.errors import CpsError
-from cps_controller.runtime.build import build_service
-from cps_controller.runtime.rtsetup import RealtimeSession
-from cps_controller.runtime.stats import CHANNELS, CycleStats
+
+if TYPE_CHECKING:
+    from cps_controller.runtime.stats import CycleStats
 
 log = structlog.get_logger("cps_controller.run")
 
@@ -44,6 +43,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def dump_timing(path: Path, stats: CycleStats) -> None:
     """Save the stats ring (ns per cycle) to ``path`` (.npy): one row per channel (CHANNELS)."""
+    import numpy as np
+
+    from cps_controller.runtime.stats import CHANNELS
+
     try:
         np.save(path, np.stack([stats.channel(name) for name in CHANNELS]))
     except OSError as err:
@@ -51,6 +54,10 @@ def dump_timing(path: Path, stats: CycleStats) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cps_controller.config import load_config
+    from cps_controller.runtime.build import build_service
+    from cps_controller.runtime.rtsetup import RealtimeSession
+
     cfg = with_bus(load_config(args.config, args.overrides), args.interface, args.channel)
     configure_from_config(cfg.logging.level, cfg.logging.format, args.log_level, args.log_format)
     service = build_service(cfg)  # raises CpsError before any cycle: exit 2 via the CLI

@@ -13,12 +13,7 @@ from typing import Any
 
 import structlog
 
-from cps_controller.cli.progress import ProgressBar
-from cps_controller.files import make_folder
-from cps_controller.sim.injection.spec import __doc__ as _GRAMMAR_DOC
-from cps_controller.sim.lockstep import run_lockstep
-from cps_controller.sim.report import write_outputs
-from cps_controller.sim.runs import load_run, scenario_faults
+from cps_controller.sim.injection.grammar import GRAMMAR_TEXT
 
 log = structlog.get_logger("cps_controller.simulate")
 
@@ -51,9 +46,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _fault_help() -> str:
-    """The fault grammar, from the spec module's docstring (one source of truth)."""
-    text = _GRAMMAR_DOC or ""
-    body = text.split("::", 1)[-1].split("Parsing is set-up work", 1)[0]
+    """The fault grammar (sim/injection/grammar.py, the one source of truth)."""
+    body = GRAMMAR_TEXT.split("::", 1)[-1]
     return "fault specs (--inject SPEC):" + body.rstrip() + "\n"
 
 
@@ -89,6 +83,12 @@ def summary_table(summary: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cps_controller.cli.progress import ProgressBar
+    from cps_controller.files import make_folder
+    from cps_controller.sim.lockstep import run_lockstep
+    from cps_controller.sim.report import write_outputs
+    from cps_controller.sim.runs import load_run, scenario_faults
+
     scenario, cfg = load_run(args.scenario, args.overrides, args.config)
     scenario_faults(scenario, list(args.inject))  # a bad or late --inject fails before the run
     out_dir = args.out if args.out is not None else Path("runs") / scenario.name

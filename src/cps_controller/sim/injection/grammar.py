@@ -1,0 +1,37 @@
+"""The fault-specification grammar of ``simulate --inject`` and of scenario files' ``faults``.
+
+This module is text only (no imports), so the command line can print the grammar without
+loading anything else; :mod:`.spec` parses it.
+"""
+
+GRAMMAR_TEXT = """\
+One fault is one string (no spaces)::
+
+    SPEC     := WHAT "@" START [ "+" DURATION ]
+    START    := seconds of simulated time, >= 0 ("2", "2.0", "2.0s")
+    DURATION := seconds, > 0; without it the fault lasts to the end of the run, except the
+                one-shot E2E faults bad_crc and repeat, which hit the first frame at or after
+                START only
+    WHAT     := SENSOR ":" SENSOR_FAULT          a transducer inside the machine
+              | "drop:" GROUP                    the group's frames vanish from the bus
+              | "e2e:" GROUP ":" E2E_FAULT       the group's frames are corrupted on the bus
+              | "send_error:" OUT_GROUP          the controller's send of that frame fails
+              | "joystick_loss" [ "=" ("drop" | "release") ]   the operator's joystick
+              | "valve:" VALVE ":" ("stuck_open" | "stuck_closed")   a poppet in the plant
+              | "supply_collapse=" PRESSURE      the pump's supply pressure falls to PRESSURE
+    SENSOR   := chamber_a | chamber_b | supply | supply_s | supply_t   (supply = p_S and p_T)
+    SENSOR_FAULT := stuck                        reading frozen at its value at START
+              | drift=RATE                       reading += RATE * (t - START), RATE in bar/s
+              | spikes=PRESSURE                  one sample in 20 (seeded) off by +-PRESSURE
+              | out_of_range[=PRESSURE]          reading replaced by PRESSURE (default 480 bar)
+              | status_error | not_available     the status signal says 1 / 2
+    GROUP    := joystick | chamber | supply | position | currents | status
+    OUT_GROUP := currents | status
+    E2E_FAULT := bad_crc | repeat | skip=N       CRC byte inverted / alive counter of the
+                                                 previous frame / counter jumps ahead by N (1..15)
+    VALVE    := PA | AT | PB | BT
+    PRESSURE := number with optional unit "bar" (80, 80bar); RATE := number ["bar/s"]
+
+Examples: ``chamber_a:stuck@2.0``, ``chamber_b:drift=5bar/s@1.5``, ``drop:chamber@2.0+0.05``,
+``e2e:joystick:skip=5@1.0``, ``valve:PA:stuck_open@2.0``, ``supply_collapse=60bar@2.0``.
+"""
