@@ -67,3 +67,24 @@ def test_a_short_run_on_a_virtual_bus_ends_with_zero_currents_and_exit_0() -> No
     assert getattr(last, "values", None) is not None
     assert all(last.values[k] == 0.0  # type: ignore[union-attr]
                for k in ("current_pa", "current_at", "current_pb", "current_bt"))
+
+
+def test_the_end_of_run_summary_names_cycles_faults_and_the_final_state() -> None:
+    """After a short run, run_summary says why it stopped, the cycles, the faults the core
+    reported (the joystick is silent: JOYSTICK_STALE) and the final state."""
+    from cps_controller.cli.commands.run import run_summary
+    from cps_controller.config import load_config
+    from cps_controller.runtime.build import build_service
+    from cps_controller.runtime.clock import SimulatedClock
+
+    cfg = load_config(CONFIG)
+    bus = can.Bus(interface="virtual", channel="test-runtime-run-summary")
+    service = build_service(cfg, clock=SimulatedClock(), bus=bus)
+    try:
+        service.run(max_cycles=30)
+    finally:
+        service.shutdown()
+    text = run_summary(service)
+    assert "max cycles reached" in text
+    assert "30 / " in text.splitlines()[1]
+    assert "JOYSTICK_STALE" in text and "final state" in text

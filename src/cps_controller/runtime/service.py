@@ -184,6 +184,7 @@ class ControllerService(Generic[StateT]):
         self.counters = ServiceCounters()
         self.state: StateT = controller.initial_state()
         self.outputs: Outputs = SAFE_OUTPUTS
+        self.faults_seen = 0  # every fault bit any cycle reported (the end-of-run summary)
         self.stop_reason: str | None = None
         self._frames: list[can.Message | None] = [None] * timing.max_frames_per_cycle
         self._reopen_at_ns = 0
@@ -292,6 +293,7 @@ class ControllerService(Generic[StateT]):
             result = self.controller.step(self.state, inputs)
             self.state = result.state
             outputs = self.outputs = result.outputs
+            self.faults_seen |= outputs.fault_flags
             t3 = clock.now_ns()
             phase_ns[2] = t3 - t2
             if result.events:

@@ -4,7 +4,8 @@ Reports facts, never changes the host (the scheduling probe reverts itself): ker
 PREEMPT_RT, CPUs and isolated CPUs, scheduling permission, memlock limit, the PM QoS file,
 SocketCAN support and CAN interfaces (type 280 in /sys/class/net) with their state and
 bitrate from ``ip -details -json link``. With ``--config`` it adds what ``run`` would use.
-Exit 0 always: a host without SocketCAN is a fact, not an error.
+It ends with a verdict (:mod:`cps_controller.cli.verdict`): ready for a real bus, or what is
+missing. Exit 0 always: a host without SocketCAN is a fact, not an error.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from cps_controller.cli.buildinfo import build_kind, compiled_modules
+from cps_controller.cli.verdict import judge
 
 ARPHRD_CAN = 280  # /sys/class/net/<if>/type of a CAN interface (linux/if_arp.h)
 
@@ -209,11 +211,13 @@ def _print_tree(data: dict[str, Any], indent: str = "") -> None:
 
 def run(args: argparse.Namespace) -> int:
     report = collect(args.config, args.overrides)
+    verdict = judge(report)
     if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        _print_tree(report)
-        if not report["can"]["socketcan"]:
-            print("hint: no SocketCAN here; across processes use `cps-controller hub` "
-                  "and --interface remote --channel ws://127.0.0.1:PORT/")
+        print(json.dumps({**report, "verdict": verdict.as_dict()}, indent=2))
+        return 0
+    _print_tree(report)
+    if not report["can"]["socketcan"]:
+        print("hint: no SocketCAN here; across processes use `cps-controller hub` "
+              "and --interface remote --channel ws://127.0.0.1:PORT/")
+    print("\n".join(verdict.lines()))
     return 0

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import structlog
 
@@ -21,6 +22,7 @@ from cps_controller.cli.logsetup import configure_from_config
 from cps_controller.errors import CpsError
 
 if TYPE_CHECKING:
+    from cps_controller.runtime.service import ControllerService
     from cps_controller.runtime.stats import CycleStats
 
 log = structlog.get_logger("cps_controller.run")
@@ -85,4 +87,34 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
     log.info("controller_stopped", reason=service.stop_reason or "max_cycles",
              bus_errors=service.counters.bus_errors, overruns=service.executor.counters.overruns)
+    if sys.stdout.isatty():
+        print(run_summary(service))
     return 0
+
+
+def run_summary(service: ControllerService[Any]) -> str:
+    """The few lines an engineer reads when ``run`` ends on a terminal (JSON lines went to
+    stderr): why it stopped, cycles and overruns, bus trouble, faults seen, the final state."""
+    from cps_controller.core.types import FaultFlag
+
+    executor = service.executor.counters
+    counters = service.counters
+    faults = [str(f.name) for f in FaultFlag if f.value and service.faults_seen & f.value]
+    rejected = {}
+    if service.input_counters is not None:
+        raw = service.input_counters()
+        rejected = {k: v for k, v in getattr(raw, "as_dict", dict)().items()
+                    if v and not k.startswith("accepted")}
+    rows = [
+        ("stopped", service.stop_reason or "max cycles reached"),
+        ("cycles / overruns", f"{executor.cycles} / {executor.overruns} "
+                              f"({executor.missed_slots} slots missed)"),
+        ("frames received / sent", f"{counters.frames_received} / {counters.frames_sent}"),
+        ("bus errors / re-opens", f"{counters.bus_errors} / {counters.bus_reopens}"),
+        ("frames rejected or foreign", ", ".join(f"{k} {v}" for k, v in rejected.items())
+         or "none"),
+        ("faults seen", ", ".join(faults) or "none"),
+        ("final state", f"{service.outputs.state.name} (zero currents sent on stop)"),
+    ]
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
