@@ -69,3 +69,15 @@ def test_doctor_ends_with_the_verdict(capsys: pytest.CaptureFixture[str]) -> Non
     verdict_line = next(i for i, line in enumerate(out) if line.startswith("verdict:"))
     assert "NOT ready" in out[verdict_line]
     assert all(line.startswith("  ") for line in out[verdict_line + 1:])
+
+
+def test_version_says_which_build_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    """--version names the build: compiled in the CPS_COMPILE=1 install, pure otherwise."""
+    import importlib
+
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    out = capsys.readouterr().out
+    core = importlib.import_module("cps_controller.core.controller")
+    expected = "pure" if str(core.__file__).endswith(".py") else "compiled"
+    assert out.startswith("cps-controller ") and f"({expected} build)" in out

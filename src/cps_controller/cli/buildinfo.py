@@ -6,7 +6,7 @@ differs about twofold between the two.
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 
 #: Modules of the hot path that the compiled build compiles (a subset of setup.py's COMPILED,
 #: enough to tell the builds apart).
@@ -19,9 +19,15 @@ PROBES: tuple[str, ...] = (
 
 
 def compiled_modules() -> list[str]:
-    """The probe modules that run from a compiled extension."""
-    return [name for name in PROBES
-            if not str(importlib.import_module(name).__file__).endswith(".py")]
+    """The probe modules that would load from a compiled extension (found, not imported:
+    ``--version`` must stay fast and light)."""
+    compiled = []
+    for name in PROBES:
+        spec = importlib.util.find_spec(name)
+        origin = "" if spec is None or spec.origin is None else spec.origin
+        if origin and not origin.endswith(".py"):
+            compiled.append(name)
+    return compiled
 
 
 def build_kind() -> str:
@@ -30,3 +36,8 @@ def build_kind() -> str:
     if not compiled:
         return "pure"
     return "compiled" if len(compiled) == len(PROBES) else "mixed"
+
+
+def version_text(version: str) -> str:
+    """What ``--version`` prints: the version and the build (pure, compiled or mixed)."""
+    return f"cps-controller {version} ({build_kind()} build)"

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 from cps_controller import __version__
 from cps_controller.cli import commands
+from cps_controller.cli.buildinfo import version_text
 from cps_controller.cli.logsetup import configure_logging
 from cps_controller.errors import CpsError
 
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
             "differential cylinder with four proportional seat-type valves over CAN."
         ),
     )
-    parser.add_argument("--version", action="version", version=f"cps-controller {__version__}")
+    parser.add_argument("--version", action="version", version=version_text(__version__))
     parser.add_argument(
         "--log-level", default=None, choices=["debug", "info", "warning", "error"],
         help="default info; run and plant take the config's [logging] level when not given",
