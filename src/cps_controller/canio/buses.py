@@ -4,8 +4,9 @@
 - ``socketcan``: ``can0`` on the industrial PC, ``vcan0`` on the bench. Hosts whose kernel has
   no AF_CAN get :class:`BusUnavailableError`.
 - ``remote``: python-can-remote client of a ``cps-controller hub``; channel
-  ``ws://127.0.0.1:PORT/``. Hosts outside loopback are refused unless
-  ``allow_non_loopback`` is set. Its errors are not ``can.CanError``: they become BusError.
+  ``ws://127.0.0.1:PORT/``, sending the Origin the hub admits (``canio/hub_client.py``).
+  Hosts outside loopback are refused unless ``allow_non_loopback`` is set. Its errors are
+  not ``can.CanError``: they become BusError.
 - any other python-can interface by name, with ``bus_cfg.kwargs``.
 - ``udp_multicast`` is refused: it sends to multicast addresses these machines must not use.
 
@@ -136,16 +137,17 @@ def _open_remote(
     try:
         from can_remote import RemoteError
         from can_remote.websocket import WebsocketClosed
+
+        from cps_controller.canio.hub_client import HubClientBus
     except ImportError as err:
         raise BusUnavailableError(
             "interface 'remote' needs python-can-remote: install cps-controller[bench]"
         ) from err
     try:
-        bus: can.BusABC = can.Bus(
-            interface="remote",
-            channel=url,
-            receive_own_messages=receive_own_messages,
-            **kwargs,
+        # The hub admits only clients sending its Origin (canio/hub_guard.py); the stock
+        # can.Bus(interface="remote") client sends none.
+        bus: can.BusABC = HubClientBus(
+            url, receive_own_messages=receive_own_messages, **kwargs
         )
     except ConnectionRefusedError as err:
         raise BusError(f"remote {url}: connection refused; {hint}") from err
