@@ -2,7 +2,9 @@
 
 For cross-process work on machines without SocketCAN. Clients use ``--interface remote
 --channel ws://127.0.0.1:PORT/``. Binds 127.0.0.1 unless ``--allow-non-loopback``; stops
-cleanly (exit 0) on SIGTERM or SIGINT.
+cleanly (exit 0) on SIGTERM or SIGINT. Only our clients' WebSocket upgrade of ``/`` is admitted
+(canio/hub_guard.py); refused requests are logged as one ``hub_refused`` line (totals by kind,
+the last one's reason) per ``REPORT_S`` at most, and in ``hub_stopped``.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import signal
 import threading
+import time
 from types import FrameType
 from typing import Any
 
@@ -17,9 +20,13 @@ import structlog
 
 from cps_controller.canio.buses import DEFAULT_HUB_PORT
 from cps_controller.canio.hub import DEFAULT_HUB_CHANNEL, DEFAULT_HUB_HOST, Hub
+from cps_controller.canio.hub_guard import HUB_ORIGIN
 
 #: How often the main thread looks at the stop flag (s); signals also wake it directly.
 POLL_S = 0.2
+#: At most one ``hub_refused`` line per this interval (s), and only when something was refused
+#: or a client session failed since the last one: a page retrying in a loop cannot flood the log.
+REPORT_S = 1.0
 
 
 def register(subparsers: Any) -> None:
@@ -51,12 +58,28 @@ def run(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         hub.start()
-        log.info("hub_listening", host=hub.host, port=hub.port, channel=hub.channel, url=hub.url)
+        log.info("hub_listening", host=hub.host, port=hub.port, channel=hub.channel, url=hub.url,
+                 origin=HUB_ORIGIN)
+        reported = _problems(hub.tally.snapshot())
+        next_report_s = time.monotonic()
         while not stop.wait(POLL_S):
-            pass
+            now_s = time.monotonic()
+            if now_s < next_report_s:
+                continue
+            snapshot = hub.tally.snapshot()
+            if _problems(snapshot) != reported:
+                reported = _problems(snapshot)
+                next_report_s = now_s + REPORT_S
+                log.warning("hub_refused", **snapshot)
     finally:
         hub.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    log.info("hub_stopped", signal=received[0] if received else None, port=hub.port)
+    log.info("hub_stopped", signal=received[0] if received else None, port=hub.port,
+             **hub.tally.snapshot())
     return 0
+
+
+def _problems(snapshot: dict[str, Any]) -> tuple[int, int]:
+    """Refusals and failed client sessions so far: a change is worth a log line."""
+    return sum(snapshot["refused"].values()), snapshot["client_errors"]
