@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Install an offline bundle on a machine without internet (run inside the unpacked bundle):
 #   tar xzf cps-controller-VERSION.tar.gz && cd cps-controller-VERSION && sudo ./install_bundle.sh
-# PREFIX (default /opt/cps-controller) gets a venv from the wheelhouse only (--no-index), the
+# PREFIX (default /opt/cps-controller) gets a venv from the wheelhouse only (--no-index): exactly
+# the dependencies pinned in requirements.lock (tools/lock/bundle.txt, hashes checked by pip),
+# then the project's own wheel (checked against SHA256SUMS), then `pip check`; the
 # config and dbc folders; PREFIX/config/machine.toml is created from CONFIG (default
 # config/paper_simulation.toml) if absent - beside the shipped files, so its relative dbc_file
 # and map_file paths stay valid; the systemd unit is installed unless NO_SYSTEMD=1.
@@ -13,7 +15,13 @@ config="${CONFIG:-config/paper_simulation.toml}"
 (cd "$here/wheelhouse" && sha256sum --quiet -c ../SHA256SUMS)
 mkdir -p "$prefix"
 "$python" -m venv "$prefix/venv"
-"$prefix/venv/bin/pip" install --quiet --no-index --find-links "$here/wheelhouse" cps-controller
+pip=("$prefix/venv/bin/python" -m pip --disable-pip-version-check)
+"${pip[@]}" install --quiet --no-index --find-links "$here/wheelhouse" --no-deps --require-hashes \
+    -r "$here/requirements.lock"
+"${pip[@]}" install --quiet --no-index --no-deps "$here"/wheelhouse/cps_controller-*.whl
+# The project's requirements must all be met by the locked set (a lock older than pyproject.toml
+# would leave one out): pip check names what is missing or at the wrong version.
+"${pip[@]}" check
 # Copy the shipped files without overwriting a machine.toml edited on site.
 mkdir -p "$prefix/config"
 cp -r "$here/dbc" "$here/docs" "$prefix/"
