@@ -283,6 +283,40 @@ def test_a_client_that_breaks_the_protocol_ends_only_its_session(hub: Hub) -> No
     assert "JSONDecodeError" in snapshot["last_client_error"]
 
 
+def test_a_connection_that_never_sends_a_request_is_closed_and_the_hub_serves_on() -> None:
+    """An idle connection is dropped after the handshake time-out; clients are served on."""
+    with Hub(port=0, channel="hub-idle", handshake_timeout_s=0.2) as hub, \
+            socket.create_connection(("127.0.0.1", hub.port), timeout=IO_TIMEOUT_S) as idle:
+        assert idle.recv(1) == b""  # closed by the hub (bounded by IO_TIMEOUT_S)
+        bus = open_bus(BusConfig(interface="remote", channel=hub.url))
+        try:
+            bus.send(can.Message(arbitration_id=0x103, is_extended_id=False, data=b"\x03" * 8))
+        finally:
+            bus.shutdown()
+        assert hub.tally.snapshot()["admitted"] == 1
+
+
+def test_an_admitted_session_outlives_the_handshake_time_out() -> None:
+    """The time-out guards the request only: a quiet bus session longer than it stays open."""
+    with Hub(port=0, channel="hub-quiet", handshake_timeout_s=0.2) as hub:
+        cfg = BusConfig(interface="remote", channel=hub.url)
+        first, second = open_bus(cfg), open_bus(cfg)
+        try:
+            assert first.recv(0.5) is None  # quiet for longer than the time-out
+            second.send(can.Message(arbitration_id=0x104, is_extended_id=False, data=b"\x04" * 8))
+            got = first.recv(IO_TIMEOUT_S)
+            assert got is not None and got.arbitration_id == 0x104
+        finally:
+            first.shutdown()
+            second.shutdown()
+
+
+def test_a_non_positive_handshake_time_out_is_refused() -> None:
+    """Hub(handshake_timeout_s=0) raises BusError naming the value."""
+    with pytest.raises(BusError, match="time-out 0"):
+        Hub(port=0, handshake_timeout_s=0)
+
+
 def test_the_hub_binds_loopback_by_default(hub: Hub) -> None:
     """With no host given the hub listens on 127.0.0.1 only, and `hub --help` says so."""
     assert DEFAULT_HUB_HOST == "127.0.0.1" and hub.host == "127.0.0.1"

@@ -102,6 +102,12 @@ def _handler_class() -> type[Any]:
 
         server: HubServer
 
+        def setup(self) -> None:
+            # A connection that does not finish its request in time is dropped (its thread
+            # would otherwise wait forever); an admitted session clears the time-out again.
+            self.timeout = self.server.handshake_timeout_s
+            super().setup()
+
         def do_GET(self) -> None:  # BaseHTTPRequestHandler's naming
             self._answer()
 
@@ -122,6 +128,9 @@ def _handler_class() -> type[Any]:
                 self._refuse(refusal)
                 return
             self.server.tally.admitted()
+            # The session blocks in select() between frames, as long as the bus is quiet; a
+            # socket time-out would instead break a send to a client that stalled for a while.
+            self.connection.settimeout(None)
             self.start_websocket()  # python-can-remote's handshake and protocol, as they are
 
         def _refuse(self, refusal: Refusal) -> None:
@@ -152,10 +161,14 @@ class HubServer(ThreadingMixIn, HTTPServer):
 
     daemon_threads = True  # a client that never closes must not keep the process alive
 
-    def __init__(self, host: str, port: int, config: dict[str, Any], tally: HubTally) -> None:
+    def __init__(
+        self, host: str, port: int, config: dict[str, Any], tally: HubTally,
+        handshake_timeout_s: float = 10.0,
+    ) -> None:
         self.config = config
         self.clients: list[Any] = []
         self.tally = tally
+        self.handshake_timeout_s = handshake_timeout_s
         self.address_family = socket.AF_INET6 if ":" in host else socket.AF_INET
         super().__init__((host, port), _handler_class())
 
@@ -177,7 +190,8 @@ class Hub:
     """A running hub; start with :meth:`start`, end with :meth:`stop`.
 
     ``port`` 0 picks a free port (read :attr:`port` after :meth:`start`). ``tally`` counts the
-    requests admitted and refused and the client sessions that failed.
+    requests admitted and refused and the client sessions that failed. A connection that has
+    not sent a complete request within ``handshake_timeout_s`` (s, > 0) is closed.
     """
 
     def __init__(
@@ -187,6 +201,7 @@ class Hub:
         channel: str = DEFAULT_HUB_CHANNEL,
         *,
         allow_non_loopback: bool = False,
+        handshake_timeout_s: float = 10.0,
     ) -> None:
         if not is_loopback_host(host) and not allow_non_loopback:
             raise BusError(
@@ -195,6 +210,9 @@ class Hub:
             )
         if not 0 <= port <= 65535:
             raise BusError(f"hub port {port} outside 0..65535")
+        if not handshake_timeout_s > 0:
+            raise BusError(f"hub handshake time-out {handshake_timeout_s} s must be > 0")
+        self.handshake_timeout_s = handshake_timeout_s
         self.host = host
         self.requested_port = port
         self.channel = channel
@@ -225,6 +243,7 @@ class Hub:
             self._server = HubServer(
                 self.host, self.requested_port,
                 {"interface": "virtual", "channel": self.channel}, self.tally,
+                self.handshake_timeout_s,
             )
         except OSError as err:
             raise BusError(
