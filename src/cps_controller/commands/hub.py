@@ -60,7 +60,9 @@ def run(args: argparse.Namespace) -> int:
         hub.start()
         log.info("hub_listening", host=hub.host, port=hub.port, channel=hub.channel, url=hub.url,
                  origin=HUB_ORIGIN)
-        reported = _problems(hub.tally.snapshot())
+        # Nothing reported yet: a request refused before this line (a client waiting for
+        # hub_listening can be that quick) must still be logged.
+        reported = (0, 0)
         next_report_s = time.monotonic()
         while not stop.wait(POLL_S):
             now_s = time.monotonic()
