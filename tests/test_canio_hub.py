@@ -22,8 +22,8 @@ import can
 import pytest
 
 from cps_controller.canio.buses import open_bus
-from cps_controller.canio.hub import DEFAULT_HUB_HOST, Hub
-from cps_controller.canio.hub_guard import HUB_ORIGIN
+from cps_controller.canio.hub import Hub
+from cps_controller.canio.hub_guard import DEFAULT_HUB_HOST, HUB_ORIGIN
 from cps_controller.cli.main import main
 from cps_controller.config import BusConfig
 from cps_controller.errors import BusError

@@ -23,12 +23,12 @@ from urllib.parse import urlparse
 
 import can
 
+from cps_controller.canio.hub_guard import DEFAULT_HUB_PORT
 from cps_controller.config import BusConfig
 from cps_controller.errors import BusError, BusUnavailableError
 
 REFUSED_INTERFACES = frozenset({"udp_multicast"})
 LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
-DEFAULT_HUB_PORT = 54701
 
 
 def is_loopback_host(host: str) -> bool:

@@ -33,12 +33,16 @@ from http.server import HTTPServer
 from socketserver import ThreadingMixIn
 from typing import Any
 
-from cps_controller.canio.buses import DEFAULT_HUB_PORT, is_loopback_host
-from cps_controller.canio.hub_guard import WEBSOCKET_VERSION, Refusal, check_request
+from cps_controller.canio.buses import is_loopback_host
+from cps_controller.canio.hub_guard import (
+    DEFAULT_HUB_CHANNEL,
+    DEFAULT_HUB_HOST,
+    DEFAULT_HUB_PORT,
+    WEBSOCKET_VERSION,
+    Refusal,
+    check_request,
+)
 from cps_controller.errors import BusError, BusUnavailableError
-
-DEFAULT_HUB_HOST = "127.0.0.1"
-DEFAULT_HUB_CHANNEL = "cps"
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Final
 
+#: The bench hub's address defaults (here, in this import-light module, so that the command
+#: line's options can show them without loading the CAN stack).
+DEFAULT_HUB_HOST: Final = "127.0.0.1"
+DEFAULT_HUB_PORT: Final = 54701
+DEFAULT_HUB_CHANNEL: Final = "cps"
+
 #: The one request path the hub answers (with a WebSocket upgrade); the channel is
 #: ``ws://127.0.0.1:PORT/``, which python-can-remote's client requests as ``GET /``.
 BUS_PATH: Final = "/"

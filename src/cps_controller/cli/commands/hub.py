@@ -18,9 +18,12 @@ from typing import Any
 
 import structlog
 
-from cps_controller.canio.buses import DEFAULT_HUB_PORT
-from cps_controller.canio.hub import DEFAULT_HUB_CHANNEL, DEFAULT_HUB_HOST, Hub
-from cps_controller.canio.hub_guard import HUB_ORIGIN
+from cps_controller.canio.hub_guard import (
+    DEFAULT_HUB_CHANNEL,
+    DEFAULT_HUB_HOST,
+    DEFAULT_HUB_PORT,
+    HUB_ORIGIN,
+)
 
 #: How often the main thread looks at the stop flag (s); signals also wake it directly.
 POLL_S = 0.2
@@ -46,6 +49,8 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cps_controller.canio.hub import Hub
+
     log = structlog.get_logger("cps_controller.hub")
     hub = Hub(args.host, args.port, args.channel, allow_non_loopback=args.allow_non_loopback)
     stop = threading.Event()
