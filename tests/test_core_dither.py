@@ -2,15 +2,25 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cps_controller.config import DitherConfig, DitherWaveform
 from cps_controller.core.dither import Dither, waveform_table
+from cps_controller.core.params import DitherWaveform
+from cps_controller.cycle.core_params import core_params
 from test_core_support import good_inputs, make_config, make_controller
 
 I_MAX = 1600.0
+
+
+def make_dither(**dither: Any) -> Dither:
+    """Table A1a's dither at 1.5 ms with the given ``[dither]`` keys, built as the core does."""
+    p = core_params(make_config(dither=dither))
+    return Dither(p.dither_waveform, p.dither_period_cycles, p.dither_amplitude_ma, I_MAX,
+                  p.dither_enabled)
 
 
 @pytest.mark.parametrize("waveform", list(DitherWaveform))
@@ -26,7 +36,7 @@ def test_waveform_has_zero_mean_and_unit_peak(waveform: DitherWaveform, period: 
 @given(current=st.floats(0.0, I_MAX), cycle=st.integers(0, 10**9))
 def test_dithered_current_stays_in_range(current: float, cycle: int) -> None:
     """A dithered current stays in [0, I_max]; 0 and I_max pass unchanged."""
-    dither = Dither(DitherConfig(amplitude_ma=200.0), 1.5e-3, I_MAX)
+    dither = make_dither(amplitude_ma=200.0)
     out = dither.apply(current, cycle)
     assert 0.0 <= out <= I_MAX
     if current in (0.0, I_MAX):
@@ -36,7 +46,7 @@ def test_dithered_current_stays_in_range(current: float, cycle: int) -> None:
 @given(current=st.floats(1.0, I_MAX - 1.0))
 def test_dither_mean_over_a_period_is_the_command(current: float) -> None:
     """Averaged over one period the dithered current equals the undithered one."""
-    dither = Dither(DitherConfig(amplitude_ma=60.0, waveform=DitherWaveform.SQUARE), 1.5e-3, I_MAX)
+    dither = make_dither(amplitude_ma=60.0, waveform="square")
     n = dither.period_cycles
     mean = sum(dither.apply(current, k) for k in range(n)) / n
     assert mean == pytest.approx(current, abs=1e-9)
@@ -44,7 +54,7 @@ def test_dither_mean_over_a_period_is_the_command(current: float) -> None:
 
 def test_dither_phase_follows_the_cycle_index() -> None:
     """The same cycle index gives the same dither, one period later too."""
-    dither = Dither(DitherConfig(), 1.5e-3, I_MAX)
+    dither = make_dither()
     n = dither.period_cycles
     assert [dither.apply(800.0, k) for k in range(n)] == [
         dither.apply(800.0, k + 7 * n) for k in range(n)

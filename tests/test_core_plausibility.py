@@ -59,7 +59,7 @@ def drive(k: int, ctrl: Controller, deflection: float = DEFLECTION, *, p_a_pa: f
 
 
 def settle_cycles(ctrl: Controller) -> int:
-    return ctrl._plaus.settle_cycles
+    return ctrl.params.plausibility_settle_cycles
 
 
 def states(results: list[StepResult]) -> list[ControlState]:
@@ -110,7 +110,7 @@ def test_a_spike_outside_the_sensor_range_is_still_flagged_in_its_cycle() -> Non
 
 
 def frozen_cycles(ctrl: Controller) -> int:
-    return ctrl._frozen_cycles
+    return ctrl.params.frozen_cycles
 
 
 def test_a_constant_reading_in_steady_motion_is_not_a_fault() -> None:
@@ -127,7 +127,7 @@ def test_a_reading_frozen_while_the_command_changes_raises_sensor_a_after_its_ti
     reading moves again."""
     ctrl = checked()
     n = frozen_cycles(ctrl)
-    assert n == math.ceil(ctrl.cfg.faults.frozen_reading_ms / ctrl.cfg.cycle.period_ms - 1e-9)
+    assert n == math.ceil(CHECKS_ON["frozen_reading_ms"] / 1.5 - 1e-9)
     seq = [drive(k, ctrl, 80.0 if k >= 100 else DEFLECTION, p_a_pa=130e5 if k >= 50 else None,
                  velocity_m_s=0.0 if k >= 100 else None, position_age_s=math.inf)
            for k in range(100 + n + 10)]
@@ -177,7 +177,7 @@ def test_a_fully_open_valve_off_its_line_goes_safe_until_the_joystick_is_neutral
     HYDRAULIC_PLAUSIBILITY and SAFE after faults.valve_check_persist_ms; the event names BT;
     SAFE holds while the joystick stays deflected, O once it is neutral, then I_R again."""
     ctrl = checked()
-    persist = ctrl._plaus.valve_persist_cycles
+    persist = ctrl.params.valve_persist_cycles
     settle = settle_cycles(ctrl)
     start = 10
     trip = max(settle, start) + persist  # dwell counted from the first I_R cycle (cycle 0)
@@ -221,7 +221,7 @@ def test_the_valve_line_check_waits_for_the_valves_to_settle() -> None:
 def test_a_valve_line_excess_within_the_open_valves_loss_is_healthy() -> None:
     """p_B above p_S by the loss of a fully open PB at v_d (plus 15 bar) is no excess."""
     ctrl = checked()
-    plaus: Plausibility = ctrl._plaus
+    plaus: Plausibility = ctrl.plausibility
     v = v_desired(ctrl)
     loss_pa = plaus.lines[S.I_R].loss_coeff_pa_s2_m2 * v * v
     seq = [drive(k, ctrl, p_b_pa=P_S + loss_pa + 15e5) for k in range(800)]
@@ -235,9 +235,9 @@ def test_motion_against_the_command_goes_safe_after_its_travel() -> None:
     """Extending, the rod retracts at 100 mm/s: SAFE once the travel beyond the allowance
     reaches motion_against_travel_mm (the check starts with the direction, no settling)."""
     ctrl = checked()
-    f = ctrl.cfg.faults
-    per_cycle_m = (0.1 - f.motion_against_allowance_mm_s * 1e-3) * 1.5e-3
-    expected = math.floor(f.motion_against_travel_mm * 1e-3 / per_cycle_m) + 1
+    p = ctrl.params
+    per_cycle_m = (0.1 - p.against_allowance_m_s) * 1.5e-3
+    expected = math.floor(p.against_travel_m / per_cycle_m) + 1
     results = run(ctrl, [drive(k, ctrl, velocity_m_s=-0.1) for k in range(expected + 10)])
     k = first(results, F.HYDRAULIC_PLAUSIBILITY)
     assert abs(k - expected) <= 1

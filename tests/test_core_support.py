@@ -10,6 +10,7 @@ from cps_controller.config import CpsConfig, config_from_dict
 from cps_controller.core.controller import Controller
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.types import Inputs, SensorStatus
+from cps_controller.cycle.core_params import core_params
 from cps_controller.cycle.parts import characteristic_from_config
 from cps_controller.units import BAR_TO_PA
 
@@ -80,7 +81,7 @@ def unmanaged(**sections: dict[str, Any]) -> CpsConfig:
 
 def make_controller(cfg: CpsConfig | None = None) -> Controller:
     cfg = make_config() if cfg is None else cfg
-    return Controller(cfg, characteristic_from_config(cfg))
+    return Controller(core_params(cfg), characteristic_from_config(cfg))
 
 
 def pressures_for_force(force_n: float, p_b_pa: float | None = None) -> tuple[float, float]:

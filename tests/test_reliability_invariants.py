@@ -18,6 +18,7 @@ from cps_controller.config import CpsConfig, load_config
 from cps_controller.core.controller import Controller
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs
+from cps_controller.cycle.core_params import core_params
 from cps_controller.cycle.invariants import InvariantChecker
 from cps_controller.errors import InvariantViolation
 from cps_controller.replay.build import build_parts
@@ -200,7 +201,7 @@ class EnergisesClosedValve:
     """
 
     def __init__(self, cfg: CpsConfig, characteristic: Any) -> None:
-        self._inner = Controller(cfg, characteristic)
+        self._inner = Controller(core_params(cfg), characteristic)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)

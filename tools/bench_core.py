@@ -30,6 +30,7 @@ from cps_controller.cli.buildinfo import build_kind
 from cps_controller.config import config_from_dict
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import Inputs
+from cps_controller.cycle.core_params import core_params
 from cps_controller.cycle.parts import characteristic_from_config
 
 REPO = Path(__file__).resolve().parent.parent
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         cfg = config_from_dict(data, "bench", REPO / "config")
         segments = [make_inputs(args.steps, args.seed)]
-    ctrl = Controller(cfg, characteristic_from_config(cfg))
+    ctrl = Controller(core_params(cfg), characteristic_from_config(cfg))
     runs = []
     baseline_medians = []
     states: dict[str, int] = {}

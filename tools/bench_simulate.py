@@ -35,6 +35,7 @@ from cps_controller.canio.port import InputPort
 from cps_controller.cli.buildinfo import build_kind
 from cps_controller.core.controller import Controller
 from cps_controller.core.types import Inputs
+from cps_controller.cycle.core_params import core_params
 from cps_controller.cycle.parts import characteristic_from_config
 from cps_controller.sim.lockstep import run_lockstep
 from cps_controller.sim.machine import build_machine
@@ -54,7 +55,7 @@ def plant_only_us(scenario: Any, cfg: Any, currents: list[tuple[float, float, fl
 
 
 def core_only_us(cfg: Any, inputs: list[Inputs]) -> float:
-    controller = Controller(cfg, characteristic_from_config(cfg))
+    controller = Controller(core_params(cfg), characteristic_from_config(cfg))
     state = controller.initial_state()
     step = controller.step
     start = time.perf_counter()

@@ -1,8 +1,9 @@
 """Zero-mean dither on valve currents in their proportional range.
 
-The waveform is tabulated once over a whole number of cycles N (config.dither_period_cycles),
-its samples shifted to an exact zero mean and scaled to a peak of 1, so the mean over every
-period is zero whatever N is (a triangle or square sampled at odd N is not zero-mean by itself).
+The waveform is tabulated once over a whole number of cycles N
+(``CoreParams.dither_period_cycles``), its samples shifted to an exact zero mean and scaled to a
+peak of 1, so the mean over every period is zero whatever N is (a triangle or square sampled at
+odd N is not zero-mean by itself).
 The phase is the cycle index modulo N: deterministic, the same in live, lockstep and replay runs.
 
 Rules (why): a closed valve stays at exactly 0 mA (the seat holds the load, dither would only
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from cps_controller.config import DitherConfig, DitherWaveform, dither_period_cycles
+from cps_controller.core.params import DitherWaveform
 
 __all__ = ["Dither", "waveform_table"]
 
@@ -38,15 +39,24 @@ def waveform_table(waveform: DitherWaveform, period_cycles: int) -> list[float]:
 
 
 class Dither:
-    """Adds the dither sample of a cycle to a current. Real-time safe (table lookup)."""
+    """Adds the dither sample of a cycle to a current. Real-time safe (table lookup).
+
+    Args:
+        waveform: the shape of one period.
+        period_cycles: its length N in control cycles (>= 1; below 2 the dither is zero).
+        amplitude_ma: peak amplitude (mA, >= 0; not peak-peak).
+        max_current_ma: I_max (mA): the dithered current stays in [0, I_max].
+        enabled: False: every current passes unchanged.
+    """
 
     __slots__ = ("_enabled", "_max_ma", "_n", "_peak_ma", "_table_ma")
 
-    def __init__(self, cfg: DitherConfig, cycle_period_s: float, max_current_ma: float) -> None:
-        self._n = dither_period_cycles(cfg.frequency_hz, cycle_period_s)
-        self._table_ma = [cfg.amplitude_ma * v for v in waveform_table(cfg.waveform, self._n)]
+    def __init__(self, waveform: DitherWaveform, period_cycles: int, amplitude_ma: float,
+                 max_current_ma: float, enabled: bool = True) -> None:
+        self._n = period_cycles
+        self._table_ma = [amplitude_ma * v for v in waveform_table(waveform, self._n)]
         self._peak_ma = max(abs(v) for v in self._table_ma)
-        self._enabled = cfg.enabled and self._peak_ma > 0.0
+        self._enabled = enabled and self._peak_ma > 0.0
         self._max_ma = max_current_ma
 
     @property

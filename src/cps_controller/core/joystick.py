@@ -11,7 +11,7 @@ supervisor flags anything else JOYSTICK_INVALID and the core stops. The DBC's ra
 
 from __future__ import annotations
 
-from cps_controller.config import JoystickConfig
+from cps_controller.core.params import CoreParams
 
 __all__ = ["DEFLECTION_LIMIT_PERCENT", "JoystickMap", "deflection_valid"]
 
@@ -26,17 +26,20 @@ def deflection_valid(deflection_percent: float) -> bool:
 
 
 class JoystickMap:
-    """Deflection to desired velocity, with the constants resolved once. Real-time safe."""
+    """Deflection to desired velocity, with the constants resolved once. Real-time safe.
+
+    Reads ``params``' deadband, curve exponent, v_max and inversion.
+    """
 
     __slots__ = ("_deadband", "_exponent", "_linear", "_scale", "_sign", "_v_max")
 
-    def __init__(self, cfg: JoystickConfig) -> None:
-        self._deadband = cfg.deadband_percent
-        self._scale = 1.0 / (100.0 - cfg.deadband_percent)
-        self._exponent = cfg.curve_exponent
-        self._linear = cfg.curve_exponent == 1.0
-        self._v_max = cfg.max_velocity_m_s
-        self._sign = -1.0 if cfg.invert else 1.0
+    def __init__(self, params: CoreParams) -> None:
+        self._deadband = params.deadband_percent
+        self._scale = 1.0 / (100.0 - params.deadband_percent)
+        self._exponent = params.curve_exponent
+        self._linear = params.curve_exponent == 1.0
+        self._v_max = params.max_velocity_m_s
+        self._sign = -1.0 if params.invert else 1.0
 
     def is_neutral(self, deflection_percent: float) -> bool:
         """True inside the deadband (the joystick commands standstill)."""

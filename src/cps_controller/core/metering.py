@@ -37,6 +37,9 @@ class Metering(NamedTuple):
 
 _IDLE = Metering(0.0, 0.0, False, False)
 _HOLD = Metering(0.0, 0.0, False, True)  # supply side without pressure drop: seat holds
+# Positional, through tuple.__new__: the NamedTuple's own __new__ is a Python function whose
+# call costs more than the four fields it copies, once per cycle.
+_new_tuple = tuple.__new__
 
 
 class Meter:
@@ -46,7 +49,8 @@ class Meter:
         characteristic: the valves' static characteristic (ideal or measured map).
     """
 
-    __slots__ = ("_current_of", "_full", "_i_max", "_i_open", "_opening_of", "_span")
+    __slots__ = ("_current_of", "_full", "_i_max", "_i_open", "_opening_of", "_saturated",
+                 "_span")
 
     def __init__(self, characteristic: ValveCharacteristicModel) -> None:
         self._i_open = float(characteristic.opening_current_ma)
@@ -55,6 +59,7 @@ class Meter:
         self._current_of = characteristic.current_ma
         self._opening_of = characteristic.opening
         self._full = Metering(self._i_max, 1.0, False, True)
+        self._saturated = Metering(self._i_max, 1.0, True, False)
 
     @property
     def max_current_ma(self) -> float:
@@ -73,8 +78,9 @@ class Meter:
             return _HOLD if supply_side else self._full
         current = self._current_of(flow_m3_s, dp_pa)
         if not current < self._i_max:
-            return Metering(self._i_max, 1.0, True, False)
-        return Metering(current, self._opening_of(current), False, False)
+            return self._saturated
+        result: Metering = _new_tuple(Metering, (current, self._opening_of(current), False, False))
+        return result
 
     def current_ma(self, opening: float) -> float:
         """The current law for opening xi (0 closed, I_max fully open), mA."""

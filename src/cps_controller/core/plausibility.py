@@ -57,16 +57,26 @@ Everything here is real-time safe and allocation-free in the cycle (constants re
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
-from cps_controller.config import CpsConfig
-from cps_controller.core.quadrant import AT, BT, PA, PB, VALVE_NAMES
-from cps_controller.core.types import ControlState
+from cps_controller.core.flags import (
+    CROSSOVER,
+    FORCE_OUT_OF_BAND,
+    METERING_SATURATED,
+    NO_PRESSURE_DROP,
+)
+from cps_controller.core.params import CoreParams
+from cps_controller.core.quadrant import AT, BT, PA, PB, STATE_TABLE, VALVE_NAMES
+from cps_controller.core.state import CoreState
+from cps_controller.core.types import ControlState, Event, Inputs
 from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
-__all__ = ["LineSpec", "Plausibility", "valve_suspects"]
+__all__ = ["LineSpec", "Plausibility", "plausibility_event", "valve_suspects"]
 
 S = ControlState
+# Last cycle's flags under which the valve pattern is not the steady one, or the load is out of
+# the drive's reach: the valve-line and speed-error checks do not count then.
+_EXCUSED: Final = CROSSOVER | METERING_SATURATED | NO_PRESSURE_DROP | FORCE_OUT_OF_BAND
 
 
 class LineSpec(NamedTuple):
@@ -94,51 +104,60 @@ def valve_suspects(spec: LineSpec, deviation_pa: float) -> list[str]:
     return suspects
 
 
+def plausibility_event(
+    cycle: int,
+    check: str,
+    previous: ControlState,
+    line: LineSpec | None,
+    deviation_pa: float,
+    velocity_m_s: float,
+    v_ref: float,
+) -> Event:
+    """The ``plausibility_fault`` event: which check, in which state, what is suspect."""
+    fields: dict[str, object] = {"check": check, "state": previous.name,
+                                 "velocity_ref_m_s": v_ref}
+    if check == "valve_line" and line is not None:
+        fields["chamber"] = "A" if line.chamber_a else "B"
+        fields["open_valve"] = VALVE_NAMES[line.open_valve]
+        fields["deviation_pa"] = deviation_pa
+        fields["suspects"] = valve_suspects(line, deviation_pa)
+    else:
+        fields["velocity_m_s"] = velocity_m_s
+        spec = STATE_TABLE.get(previous)
+        meter = VALVE_NAMES[spec.metering_valve] if spec and spec.metering_valve >= 0 else ""
+        if check == "motion_against":
+            fields["suspects"] = [f"a closed valve stuck open or leaking ({meter} metering)",
+                                  "a chamber sensor misleading the choice of state"]
+        elif check == "motion_overspeed":
+            fields["suspects"] = [f"metering valve {meter} stuck open",
+                                  "a leak into the metering chamber"]
+        else:
+            fields["suspects"] = [f"metering valve {meter} stuck closed",
+                                  "a load the core does not see"]
+    return Event(cycle, "plausibility_fault", fields)
+
+
 class Plausibility:
-    """Constants of both checks, resolved once from the configuration."""
+    """Both checks: their limits from ``params``, the valve lines from the characteristic.
 
-    __slots__ = (
-        "against_allowance_m_s",
-        "against_travel_m",
-        "enabled",
-        "error_abs_m_s",
-        "error_rel",
-        "error_travel_m",
-        "lag_gain",
-        "line_of_state",
-        "lines",
-        "position_max_m",
-        "position_min_m",
-        "position_timeout_s",
-        "settle_cycles",
-        "valve_persist_cycles",
-        "valve_threshold_pa",
-    )
+    The loss coefficients use Q_full, the characteristic's flow at I_max and p_N; v_ref's lag
+    gain the period and t_V.
+    """
 
-    def __init__(self, cfg: CpsConfig, characteristic: ValveCharacteristicModel) -> None:
-        f = cfg.faults
-        period_s = cfg.cycle.period_s
-        t_v = cfg.valves.response_time_s
-        self.enabled = f.plausibility_checks
-        self.settle_cycles = math.ceil(f.plausibility_settle_t_v * t_v / period_s - 1e-9)
-        self.valve_threshold_pa = f.valve_check_threshold_bar * 1e5
-        self.valve_persist_cycles = max(1, math.ceil(f.valve_check_persist_ms * 1e-3 / period_s
-                                                     - 1e-9))
-        self.against_allowance_m_s = f.motion_against_allowance_mm_s * 1e-3
-        self.against_travel_m = f.motion_against_travel_mm * 1e-3
-        self.error_abs_m_s = f.motion_error_abs_mm_s * 1e-3
-        self.error_rel = f.motion_error_rel_percent * 1e-2
-        self.error_travel_m = f.motion_error_travel_mm * 1e-3
-        margin_m = f.motion_end_margin_mm * 1e-3
-        self.position_min_m = margin_m
-        self.position_max_m = cfg.cylinder.stroke_m - margin_m
-        self.position_timeout_s = cfg.timeouts.position_s
+    __slots__ = ("_params", "enabled", "lag_gain", "line_of_state", "lines", "period_s")
+
+    def __init__(self, params: CoreParams, characteristic: ValveCharacteristicModel) -> None:
+        period_s = params.period.s
+        t_v = params.valve_response_time_s
+        self._params = params  # the thresholds, counts and limits (plausibility section)
+        self.period_s = period_s
+        self.enabled = params.plausibility_checks
         # v_ref follows v_d through the valves' first-order lag (exact discretisation).
         self.lag_gain = 1.0 - math.exp(-period_s / t_v) if t_v > 0.0 else 1.0
-        p_n = cfg.valves.nominal_pressure_drop_pa
+        p_n = params.nominal_pressure_drop_pa
         q_full = characteristic.flow_m3_s(characteristic.max_current_ma, p_n)
-        a_p = cfg.cylinder.piston_area_m2
-        a_r = cfg.cylinder.rod_area_m2
+        a_p = params.piston_area_m2
+        a_r = params.rod_area_m2
         ok = q_full > 0.0 and math.isfinite(q_full)
         k_a = p_n * (a_p / q_full) ** 2 if ok else 0.0
         k_b = p_n * (a_r / q_full) ** 2 if ok else 0.0
@@ -151,3 +170,69 @@ class Plausibility:
         }
         # By state value (a tuple index in the cycle): the line spec, None for O, FALLBACK, SAFE.
         self.line_of_state: tuple[LineSpec | None, ...] = tuple(self.lines.get(s) for s in S)
+
+    def check(
+        self,
+        state: CoreState,
+        inputs: Inputs,
+        p_a: float,
+        p_b: float,
+        p_s: float,
+        p_t: float,
+        chamber_fault: bool,
+    ) -> tuple[int, float, float, Event | None]:
+        """Both checks for one cycle, judged on last cycle's valve pattern. Real-time safe.
+
+        Reads last cycle's state, dwell, flags, direction, v_ref and the checks' memory from
+        ``state``; the rod's position, velocity and their age from ``inputs``; the chamber
+        readings in use (Pa), p_S, p_T (Pa) and whether the chamber readings are unusable.
+        Returns (cycles of valve-line excess, travel against the command (m), travel beyond
+        the speed error (m), the ``plausibility_fault`` event or None): with an event the
+        check has tripped (HYDRAULIC_PLAUSIBILITY, SAFE until neutral) and the memory restarts.
+        """
+        params = self._params
+        previous = state.state
+        v_ref = state.velocity_ref_m_s
+        valve_run = 0
+        against_m = error_m = 0.0
+        trip = ""
+        settled = (state.dwell_cycles >= params.plausibility_settle_cycles
+                   and not state.fault_flags & _EXCUSED)
+        line = self.line_of_state[previous] if settled and not chamber_fault else None
+        deviation_pa = 0.0
+        if line is not None:
+            deviation_pa = (p_a if line.chamber_a else p_b) - (p_s if line.supply_line else p_t)
+            if abs(deviation_pa) - line.loss_coeff_pa_s2_m2 * v_ref * v_ref > (
+                params.valve_threshold_pa
+            ):
+                valve_run = state.valve_run + 1
+                if valve_run >= params.valve_persist_cycles:
+                    trip = "valve_line"
+        if inputs.position_age_s <= params.position_timeout_s:
+            v = inputs.velocity_m_s
+            d = state.direction
+            if d != 0:
+                against_m = state.against_m + (-v * d - params.against_allowance_m_s) * (
+                    self.period_s)
+                if not against_m > 0.0:  # also NaN
+                    against_m = 0.0
+                elif against_m > params.against_travel_m and not trip:
+                    trip = "motion_against"
+            if line is not None and (
+                params.position_min_m < inputs.position_m < params.position_max_m
+            ):
+                speed_ref = abs(v_ref)
+                error_m = state.error_m + (
+                    abs(v - v_ref) - params.error_abs_m_s - params.error_rel * speed_ref
+                ) * self.period_s
+                if not error_m > 0.0:
+                    error_m = 0.0
+                elif error_m > params.error_travel_m and not trip:
+                    vd = v * d
+                    trip = ("motion_against" if vd < -params.against_allowance_m_s else
+                            "motion_overspeed" if vd > speed_ref else "motion_stall")
+        if trip:
+            event = plausibility_event(inputs.cycle, trip, previous, line, deviation_pa,
+                                       inputs.velocity_m_s, v_ref)
+            return 0, 0.0, 0.0, event
+        return valve_run, against_m, error_m, None

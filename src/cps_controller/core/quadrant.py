@@ -25,6 +25,7 @@ from enum import IntEnum
 from typing import NamedTuple
 
 from cps_controller.core.force import ForceBands
+from cps_controller.core.states import STATE_I_F, STATE_I_R, STATE_II, STATE_III, STATE_IV
 from cps_controller.core.types import ControlState
 
 __all__ = [
@@ -89,8 +90,9 @@ STATE_TABLE: dict[ControlState, StateSpec] = {
 }
 MOVING_STATES = (S.I_R, S.I_F, S.II, S.III, S.IV)
 
-# The nine pairs of NOTES.md (Table 1's meaning), both directions: the only changes between the
-# six states the core makes. A reversal of v_d passes through O.
+# The nine pairs the paper counts (Kogler et al. 2023, Sec. 3.3, with Table 1's state names): the
+# changes while v_d keeps its sign, and O <-> each moving state; both directions are the only
+# changes between the six states the core makes. A reversal of v_d passes through O.
 _PAIRS = (
     (S.O, S.I_R), (S.O, S.I_F), (S.O, S.II), (S.O, S.III), (S.O, S.IV),
     (S.I_R, S.I_F), (S.I_R, S.IV), (S.I_F, S.IV), (S.II, S.III),
@@ -109,9 +111,9 @@ def table1_state(extend: bool, force_n: float, bands: ForceBands, rapid: bool) -
     above_f0 = force_n > bands.f0_n + _F0_TOLERANCE_N
     if extend:
         if above_f0:
-            return S.I_R if rapid and force_n < bands.rapid_max_n else S.I_F
-        return S.IV
-    return S.II if above_f0 else S.III
+            return STATE_I_R if rapid and force_n < bands.rapid_max_n else STATE_I_F
+        return STATE_IV
+    return STATE_II if above_f0 else STATE_III
 
 
 def holds_force(state: ControlState, force_n: float, bands: ForceBands) -> bool:
@@ -121,10 +123,10 @@ def holds_force(state: ControlState, force_n: float, bands: ForceBands) -> bool:
     (the metering pressure drop vanishes). The F_0 side of a band is the state machine's
     business: transition management holds a state a little past F_0 on purpose (hysteresis).
     """
-    if state is S.I_R:
+    if state is STATE_I_R:
         return force_n < bands.rapid_max_n
-    if state is S.I_F or state is S.II:
+    if state is STATE_I_F or state is STATE_II:
         return force_n < bands.force_max_n
-    if state is S.III or state is S.IV:
+    if state is STATE_III or state is STATE_IV:
         return force_n > bands.min_n
     return True

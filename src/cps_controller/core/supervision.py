@@ -12,9 +12,9 @@ Each check sets its own ``FaultFlag`` bit; none raises. The verdicts:
   message stale -> CHAMBER_STALE. These enter the fault policy (fallback or safe) at once: the
   reading of this cycle is unusable, and staleness is already debounced by its timeout. (Only
   at start-up is a frame that has not arrived yet awaited instead, for
-  ``timeouts.chamber_first_frame_ms``: controller.py holds the drive in O meanwhile.)
+  ``timeouts.chamber_first_frame_ms``: the drive waits in O meanwhile.)
   A rejected frame -> CHAMBER_E2E only (the flag, the last accepted values are used, as for the
-  joystick); the controller counts consecutive cycles with a rejection and only
+  joystick); consecutive cycles with a rejection are counted and only
   ``faults.chamber_e2e_fault_frames`` of them mark both sensors faulty (they share one frame)
   and enter the fault policy. So persistent E2E failure marks the sensors faulty, one bad frame
   does not.
@@ -26,13 +26,23 @@ Each check sets its own ``FaultFlag`` bit; none raises. The verdicts:
 - Supply (only with ``supply.source = "measured"``): status, range, p_T >= p_S or stale ->
   SUPPLY_FAULT, and the configured p_S / p_T are used instead; a rejected frame -> SUPPLY_E2E
   (flag only, as for the joystick).
+
+Chamber filters (:class:`ChamberFilter`, the same for chamber A and chamber B), on each raw
+reading that lies inside the sensor range (only those enter the history):
+
+- spike filter (``faults.spike_filter``): the median of the last three in-range readings feeds
+  force and metering, so a single spike never changes the state (one cycle of delay);
+- frozen-reading detector: a reading that stays bit-identical on fresh frames while the drive
+  is excited (a moving state, and v_d changed by ``frozen_excitation_mm_s`` or the state changed
+  since the reading last changed) for ``frozen_reading_ms`` marks its sensor faulty. Readings
+  within ``frozen_line_band_bar`` of p_S or p_T never count: a chamber open to a line without
+  flow (rod at an end stop) sits exactly at it.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
-from cps_controller.config import CpsConfig, SupplySource
 from cps_controller.core.flags import (
     CHAMBER_E2E,
     CHAMBER_STALE,
@@ -45,12 +55,16 @@ from cps_controller.core.flags import (
     SUPPLY_FAULT,
 )
 from cps_controller.core.joystick import deflection_valid
-from cps_controller.core.types import Inputs
-from cps_controller.units import BAR_TO_PA
+from cps_controller.core.params import CoreParams, SupplySource
+from cps_controller.core.types import ControlState, Inputs
 
-__all__ = ["Supervisor", "SupplyVerdict"]
+__all__ = ["ChamberFilter", "Supervisor", "SupplyVerdict"]
 
 _OK = 0  # SensorStatus.OK
+_INF = float("inf")
+_S = ControlState
+# By state value (a tuple index, no hashing): the Table 1 states that move the rod.
+_MOVING: Final = tuple(s in (_S.I_R, _S.I_F, _S.II, _S.III, _S.IV) for s in _S)
 
 
 class SupplyVerdict(NamedTuple):
@@ -65,7 +79,9 @@ class Supervisor:
     """All input checks with their limits resolved once. Every method is real-time safe."""
 
     __slots__ = (
+        "_await_cycles",
         "_chamber_timeout_s",
+        "_e2e_fault_cycles",
         "_fixed",
         "_joystick_timeout_s",
         "_max_pa",
@@ -74,14 +90,16 @@ class Supervisor:
         "_supply_timeout_s",
     )
 
-    def __init__(self, cfg: CpsConfig) -> None:
-        self._joystick_timeout_s = cfg.timeouts.joystick_s
-        self._chamber_timeout_s = cfg.timeouts.chamber_pressures_s
-        self._supply_timeout_s = cfg.timeouts.supply_pressures_s
-        self._min_pa = cfg.faults.pressure_min_bar * BAR_TO_PA
-        self._max_pa = cfg.faults.pressure_max_bar * BAR_TO_PA
-        self._measured = cfg.supply.source is SupplySource.MEASURED
-        self._fixed = SupplyVerdict(cfg.supply.supply_pressure_pa, cfg.supply.tank_pressure_pa, 0)
+    def __init__(self, params: CoreParams) -> None:
+        self._joystick_timeout_s = params.joystick_timeout_s
+        self._chamber_timeout_s = params.chamber_timeout_s
+        self._supply_timeout_s = params.supply_timeout_s
+        self._min_pa = params.pressure_min_pa
+        self._max_pa = params.pressure_max_pa
+        self._measured = params.supply_source is SupplySource.MEASURED
+        self._fixed = SupplyVerdict(params.supply_pressure_pa, params.tank_pressure_pa, 0)
+        self._e2e_fault_cycles = params.chamber_e2e_fault_frames
+        self._await_cycles = params.chamber_await_cycles
 
     def joystick_flags(self, inputs: Inputs) -> int:
         """JOYSTICK_STALE / JOYSTICK_E2E / JOYSTICK_INVALID bits."""
@@ -117,7 +135,7 @@ class Supervisor:
         return SupplyVerdict(p_s, p_t, flags)
 
     def chamber_flags(self, inputs: Inputs) -> int:
-        """SENSOR_A / SENSOR_B / CHAMBER_STALE / CHAMBER_E2E bits of this cycle (0: all good).
+        """SENSOR_A / SENSOR_B / CHAMBER_STALE / CHAMBER_E2E bits of this frame (0: all good).
 
         CHAMBER_E2E alone is not a fault of the readings (see the module docstring).
         """
@@ -133,3 +151,88 @@ class Supervisor:
         if inputs.status_b != _OK or not lo <= inputs.pressure_b_pa <= hi:
             flags |= SENSOR_B
         return flags
+
+    def chamber_verdict(self, inputs: Inputs, e2e_run: int) -> tuple[int, int, bool]:
+        """The chamber frame's verdict this cycle, with the E2E run and the start-up wait.
+
+        Reads the chamber fields of ``inputs``, ``inputs.cycle`` and last cycle's count of
+        consecutive cycles with a rejected chamber frame. Returns (chamber flags, that count
+        now (saturating at ``chamber_e2e_fault_frames``), awaiting: the first frame is still
+        awaited at start-up). A run of ``chamber_e2e_fault_frames`` rejections marks both
+        sensors faulty. While awaiting, the flags are CHAMBER_STALE alone: the drive waits in
+        O and the fault policy is not entered (its FALLBACK would outlast the sensors' arrival
+        by recovery_cycles); a frame that arrived but was rejected is not awaited, nor is one
+        that does not come within ``chamber_first_frame_ms``.
+        """
+        flags = self.chamber_flags(inputs)
+        run = 0
+        rejected = flags & CHAMBER_E2E
+        if rejected:
+            run = e2e_run + 1
+            if run >= self._e2e_fault_cycles:
+                run = self._e2e_fault_cycles
+                flags |= SENSOR_A | SENSOR_B
+        awaiting = (
+            inputs.cycle < self._await_cycles and inputs.chamber_age_s == _INF and not rejected
+        )
+        if awaiting:
+            flags = CHAMBER_STALE
+        return flags, run, awaiting
+
+
+class ChamberFilter:
+    """The spike filter and frozen-reading detector of one chamber's readings (module doc).
+
+    One instance serves both chambers: each call takes that chamber's history from the core's
+    state and returns it updated. Real-time safe.
+    """
+
+    __slots__ = ("_params",)
+
+    def __init__(self, params: CoreParams) -> None:
+        self._params = params  # the sensor range and the chamber-filter section
+
+    def apply(
+        self,
+        raw_pa: float,
+        hist1_pa: float,
+        hist2_pa: float,
+        frozen_vd: float,
+        frozen_state: int,
+        frozen_run: int,
+        fresh: bool,
+        previous: int,
+        v_cmd: float,
+        p_s: float,
+        p_t: float,
+    ) -> tuple[float, float, float, float, int, int]:
+        """Filter one chamber's reading and advance its frozen-reading count.
+
+        Reads the raw reading (Pa), the chamber's two previous in-range readings (Pa, NaN: none
+        yet) and its frozen-detector memory (v_d in m/s and state when the reading last changed,
+        cycles frozen since), whether the frame is new since the last cycle, last cycle's state,
+        this cycle's v_d (m/s) and p_S, p_T (Pa). Returns (the reading to use, Pa, and the
+        updated history and detector memory in the same order); the sensor is frozen once the
+        count reaches ``CoreParams.frozen_cycles``. An out-of-range reading passes through and
+        changes nothing (supervision has flagged it already).
+        """
+        params = self._params
+        if not params.pressure_min_pa <= raw_pa <= params.pressure_max_pa:
+            return raw_pa, hist1_pa, hist2_pa, frozen_vd, frozen_state, frozen_run
+        if raw_pa != hist1_pa:
+            if fresh:
+                frozen_run = 0
+                frozen_vd = v_cmd
+                frozen_state = previous
+        elif fresh and _MOVING[previous] and frozen_run < params.frozen_cycles and (
+            previous != frozen_state or abs(v_cmd - frozen_vd) >= params.frozen_excitation_m_s
+        ) and abs(raw_pa - p_t) > params.frozen_line_band_pa and abs(raw_pa - p_s) > (
+            params.frozen_line_band_pa
+        ):
+            frozen_run += 1
+        p_pa = raw_pa
+        if hist2_pa == hist2_pa and params.spike_filter:  # two earlier readings (NaN: not yet)
+            # median of three by comparisons (min/max calls cost more than the rest)
+            low, high = (hist1_pa, raw_pa) if raw_pa > hist1_pa else (raw_pa, hist1_pa)
+            p_pa = low if hist2_pa < low else (high if hist2_pa > high else hist2_pa)
+        return p_pa, raw_pa, hist1_pa, frozen_vd, frozen_state, frozen_run

@@ -39,23 +39,37 @@ leaves it for I_R once IV's metering valve saturates, as the paper describes.
 from __future__ import annotations
 
 import math
+from typing import Final
 
-from cps_controller.config import CpsConfig
 from cps_controller.core.force import ForceBands
+from cps_controller.core.params import CoreParams
 from cps_controller.core.quadrant import table1_state
+from cps_controller.core.states import (
+    STATE_I_F,
+    STATE_I_R,
+    STATE_II,
+    STATE_III,
+    STATE_IV,
+    STATE_O,
+)
 from cps_controller.core.types import ControlState
 from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
 
 __all__ = ["TransitionManager"]
 
 S = ControlState
-_EXTENDING = frozenset((S.I_R, S.I_F, S.IV))
-_DRIVING = frozenset((S.I_R, S.I_F, S.III))
-_BRAKING = frozenset((S.II, S.IV))
+# By state value: a tuple index, no hashing.
+_EXTENDING: Final = tuple(s in (S.I_R, S.I_F, S.IV) for s in S)
+_DRIVING: Final = tuple(s in (S.I_R, S.I_F, S.III) for s in S)
+_BRAKING: Final = tuple(s in (S.II, S.IV) for s in S)
 
 
 class TransitionManager:
-    """State selection with hysteresis and dwell, and the window/ramp lengths. Real-time safe."""
+    """State selection with hysteresis and dwell, and the window/ramp lengths. Real-time safe.
+
+    Reads ``params``' transition-management section (all lengths 0 and no hysteresis when it
+    is off), A_P, A_R and p_N; Q_full is ``characteristic``'s flow at I_max and p_N.
+    """
 
     __slots__ = (
         "crossover_cycles",
@@ -67,22 +81,21 @@ class TransitionManager:
         "rapid",
     )
 
-    def __init__(self, cfg: CpsConfig, characteristic: ValveCharacteristicModel) -> None:
-        t = cfg.transitions
-        period_ms = cfg.cycle.period_ms
-        self.enabled = t.enabled
-        self.rapid = t.rapid_mode_enabled
-        # Lengths in whole cycles; the cross-over window is rounded down so it never exceeds
-        # the configured time, the dwell up so it never falls short of it.
-        self.crossover_cycles = math.floor(t.crossover_ms / period_ms + 1e-9) if t.enabled else 0
-        self.dwell_cycles = math.ceil(t.min_dwell_ms / period_ms - 1e-9) if t.enabled else 0
-        self.ramp_cycles = round(t.opening_ramp_ms / period_ms) if t.enabled else 0
-        self.hysteresis_n = t.force_hysteresis_n if t.enabled else 0.0
-        a_p = cfg.cylinder.piston_area_m2
-        a_r = cfg.cylinder.rod_area_m2
-        p_n = cfg.valves.nominal_pressure_drop_pa
+    def __init__(self, params: CoreParams, characteristic: ValveCharacteristicModel) -> None:
+        enabled = params.transitions_enabled
+        self.enabled = enabled
+        self.rapid = params.rapid_mode_enabled
+        # Lengths in whole cycles (CoreParams: the cross-over window rounded down so it never
+        # exceeds the configured time, the dwell up so it never falls short of it).
+        self.crossover_cycles = params.crossover_cycles if enabled else 0
+        self.dwell_cycles = params.dwell_cycles if enabled else 0
+        self.ramp_cycles = params.ramp_cycles if enabled else 0
+        self.hysteresis_n = params.hysteresis_n if enabled else 0.0
+        a_p = params.piston_area_m2
+        a_r = params.rod_area_m2
+        p_n = params.nominal_pressure_drop_pa
         q_full = characteristic.flow_m3_s(characteristic.max_current_ma, p_n)
-        if t.enabled and q_full > 0.0 and math.isfinite(q_full):
+        if enabled and q_full > 0.0 and math.isfinite(q_full):
             self.loss_coeff_n_s2_m2 = p_n * (a_p**3 + a_r**3) / (q_full * q_full)
         else:
             self.loss_coeff_n_s2_m2 = 0.0
@@ -108,18 +121,18 @@ class TransitionManager:
         cycle at standstill, all valves closed) before the new direction is entered.
         """
         if velocity_m_s == 0.0:
-            return S.O
+            return STATE_O
         extend = velocity_m_s > 0.0
-        if previous is S.O:
+        if previous is STATE_O:
             return table1_state(extend, force_n, bands, self.rapid)
-        if (previous in _EXTENDING) is not extend:
-            return S.O
+        if _EXTENDING[previous] != extend:
+            return STATE_O
         if not self.enabled:
             # The paper's unmanaged switching: Table 1 on the measured F every cycle, plus the
             # one exit a braking state needs to reach speed at all (observation 1 in
             # docs/transitions.md): a saturated braking valve hands over to the driving state.
             # Without hysteresis or dwell this is what toggles in Fig. 6a.
-            if previous in _BRAKING and (saturated or no_pressure_drop):
+            if _BRAKING[previous] and (saturated or no_pressure_drop):
                 return table1_state(extend, bands.f0_n + 1.0 if extend else bands.f0_n - 1.0,
                                     bands, self.rapid)
             return table1_state(extend, force_n, bands, self.rapid)
@@ -130,18 +143,18 @@ class TransitionManager:
         # Margin towards driving: > 0 means the load needs supply power at this direction.
         margin = force_n - bands.f0_n if extend else bands.f0_n - force_n
         rapid_limit = bands.rapid_max_n - loss
-        if previous in _DRIVING:
+        if _DRIVING[previous]:
             if margin < -(loss + h):
-                return S.IV if extend else S.II
-            if previous is S.I_R and (
+                return STATE_IV if extend else STATE_II
+            if previous is STATE_I_R and (
                 not self.rapid or no_pressure_drop or force_n > rapid_limit - h
             ):
-                return S.I_F
-            if previous is S.I_F and self.rapid and force_n < rapid_limit - 2.0 * h:
-                return S.I_R
+                return STATE_I_F
+            if previous is STATE_I_F and self.rapid and force_n < rapid_limit - 2.0 * h:
+                return STATE_I_R
             return previous
         if margin > h or ((saturated or no_pressure_drop) and margin > -loss):
             if not extend:
-                return S.III
-            return S.I_R if self.rapid and force_n < rapid_limit - h else S.I_F
+                return STATE_III
+            return STATE_I_R if self.rapid and force_n < rapid_limit - h else STATE_I_F
         return previous

@@ -16,6 +16,7 @@ from cps_controller.canio.contract import Contract
 from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig, ValveCharacteristic
 from cps_controller.core.controller import Controller
+from cps_controller.cycle.core_params import core_params
 from cps_controller.cycle.invariants import InvariantChecker
 from cps_controller.errors import ValveMapError
 from cps_controller.hydraulics.valve_map import IdealValve, ValveCharacteristicModel
@@ -96,7 +97,7 @@ def build_cycle_parts(cfg: CpsConfig) -> CycleParts:
         status_period=Period.from_ms(cfg.can.status_period_ms),
         contract=contract,
         characteristic=characteristic,
-        controller=Controller(cfg, characteristic),
+        controller=Controller(core_params(cfg), characteristic),
         input_port=InputPort(contract),
         output_port=OutputPort(contract),
     )
