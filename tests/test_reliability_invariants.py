@@ -16,6 +16,7 @@ from cps_controller.canio.port import OutputPort
 from cps_controller.cli.main import main
 from cps_controller.config import CpsConfig, load_config
 from cps_controller.core.controller import Controller
+from cps_controller.core.params import CoreParams
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs
 from cps_controller.cycle.core_params import core_params
@@ -200,8 +201,8 @@ class EnergisesClosedValve:
     makes Controller a native class, which an interpreted class cannot inherit from.
     """
 
-    def __init__(self, cfg: CpsConfig, characteristic: Any) -> None:
-        self._inner = Controller(core_params(cfg), characteristic)
+    def __init__(self, params: CoreParams, characteristic: Any) -> None:
+        self._inner = Controller(params, characteristic)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)
@@ -289,7 +290,7 @@ def test_replay_counts_violations_and_strict_mode_raises() -> None:
     cfg = load_config(CONFIG)
     from cps_controller.cycle.parts import characteristic_from_config
 
-    broken = EnergisesClosedValve(cfg, characteristic_from_config(cfg))
+    broken = EnergisesClosedValve(core_params(cfg), characteristic_from_config(cfg))
     for strict in (False, True):
         rerun = replay(broken, strict)
         source = open_log(GOLDEN)

@@ -91,6 +91,8 @@ _SATURATING_MAX: Final = 1 << 30
 _NORMAL: Final = tuple(s in STATE_TABLE for s in S)
 _DIRECTION: Final = tuple(STATE_TABLE[s].direction if s in STATE_TABLE else 0 for s in S)
 _NO_EVENTS: tuple[Event, ...] = ()
+_NO_PLAUSIBILITY: tuple[int, float, float, Event | None] = (0, 0.0, 0.0, None)
+_NO_CROSSOVER: tuple[Event | None, Event | None] = (None, None)
 _NAN: Final = math.nan
 _new_tuple = tuple.__new__
 
@@ -173,13 +175,8 @@ class Controller:
 
     # --- the cycle -------------------------------------------------------------------------
 
-    # One function of ~80 lines: the stages hand over some thirty values, which stay locals
-    # here; splitting the list of stages further would pass them through tuples every cycle.
     def step(self, state: CoreState, inputs: Inputs) -> StepResult:
-        """One control cycle: the stages of the module docstring, in order.
-
-        Real-time safe; never raises for any ``inputs``.
-        """
+        """One control cycle, the stages of the module docstring. Never raises; real-time safe."""
         cycle = inputs.cycle
         previous = state.state
         # 1. inputs
@@ -191,20 +188,16 @@ class Controller:
         chamber_fault = (cflags & _CHAMBER_FAULT) != 0 and not awaiting
         flags |= cflags
         latched = state.plausibility_latched and not neutral
-        plaus_event: Event | None = None
+        valve_run, against_m, error_m, plaus_event = _NO_PLAUSIBILITY  # off or latched
         if self._plaus_enabled and not latched:
             valve_run, against_m, error_m, plaus_event = self._plaus.check(
                 state, inputs, p_a, p_b, p_s, p_t, chamber_fault)
             latched = plaus_event is not None
-        else:
-            valve_run, against_m, error_m = 0, 0.0, 0.0
+        sensor_fault, good_run, external_latched = False, 0, False  # the common case
         if state.sensor_fault or chamber_fault or external_active or state.external_latched:
             sensor_fault, good_run, external_latched, memory_flags = self._fault_memory(
                 state, chamber_fault, cflags, external_active, enable_now, neutral)
             flags |= memory_flags
-        else:  # the common case: no fault memory to advance
-            sensor_fault = external_latched = False
-            good_run = 0
         # 3. quadrant
         force, bands = self._quadrant(p_a, p_b, p_s, p_t, chamber_fault)
         # 4. transitions
@@ -221,23 +214,20 @@ class Controller:
             currents = self._currents.table1(state, new, v_d, p_a, p_b, p_s, p_t, force, bands)
         c_pa, c_at, c_pb, c_bt, metering, meter_valve, saturated, no_dp, meter_flags = currents
         flags |= mode_flags | meter_flags
-        # 6. crossover: a window is open, or can start only on a change of state (within one
-        # state each chamber has at most one valve with current, and FALLBACK reverses through
-        # a closed cycle), so the stage is skipped otherwise
+        # 6. crossover, only with a window open or a change of state: within one state each
+        # chamber has one valve with current at most, and FALLBACK reverses via a closed cycle
         xo_a, xo_a_left = state.crossover_valve_a, state.crossover_left_a
         xo_b, xo_b_left = state.crossover_valve_b, state.crossover_left_b
-        ev_a: Event | None = None
-        ev_b: Event | None = None
+        ev_a, ev_b = _NO_CROSSOVER
         if xo_a >= 0 or xo_b >= 0 or (new is not previous and self._xo_cycles > 0):
             c_pa, c_at, c_pb, c_bt, xo_a, xo_a_left, xo_b, xo_b_left, ev_a, ev_b = (
                 self._crossover.windows(state.currents_ma, c_pa, c_at, c_pb, c_bt, xo_a,
                                         xo_a_left, xo_b, xo_b_left, cycle))
             if xo_a >= 0 or xo_b >= 0:
                 flags |= CROSSOVER
-        # 7. dither: only strictly inside (0, I_max); most currents are 0 or I_max
+        # 7. dither, only strictly inside (0, I_max) (most currents are 0 or I_max); 8. outputs
         dither = self._dither
         i_max = self._i_max
-        # 8. outputs
         outputs: Outputs = _new_tuple(Outputs, (
             dither.apply(c_pa, cycle) if 0.0 < c_pa < i_max else c_pa,
             dither.apply(c_at, cycle) if 0.0 < c_at < i_max else c_at,
