@@ -43,7 +43,6 @@ COMPILED: tuple[str, ...] = (
     "src/cps_controller/core/params.py",
     "src/cps_controller/core/plausibility.py",
     "src/cps_controller/core/quadrant.py",
-    "src/cps_controller/core/states.py",
     "src/cps_controller/core/supervision.py",
     "src/cps_controller/core/transitions.py",
     "src/cps_controller/cycle/invariants.py",

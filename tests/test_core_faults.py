@@ -220,3 +220,15 @@ def test_fault_cleared_event_when_a_fault_goes_away() -> None:
     raised = [e.fields["fault"] for e in results[0].events if e.kind == "fault_raised"]
     cleared = [e.fields["fault"] for e in results[1].events if e.kind == "fault_cleared"]
     assert raised == ["joystick_stale"] and cleared == ["joystick_stale"]
+
+
+@pytest.mark.parametrize("p_b_pa", [math.inf, P_S, math.nan])
+def test_no_load_force_estimate_while_the_first_chamber_frame_is_awaited(p_b_pa: float) -> None:
+    """At start-up, before any chamber frame (age inf), the drive waits in O with CHAMBER_STALE
+    and reports no load force (NaN), whatever values the inputs carry."""
+    ctrl = make_controller(cfg())
+    inputs = good_inputs(0, 50.0, pressure_a_pa=P_T, pressure_b_pa=p_b_pa, chamber_age_s=math.inf)
+    out = run(ctrl, [inputs])[-1].outputs
+    assert out.state is S.O
+    assert out.fault_flags & FaultFlag.CHAMBER_STALE
+    assert math.isnan(out.load_force_n)

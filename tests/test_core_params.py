@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from enum import StrEnum
 
 import pytest
@@ -80,7 +79,8 @@ def test_the_choices_carry_over() -> None:
 
 
 def test_params_are_frozen() -> None:
-    """CoreParams cannot be changed after it is built."""
+    """CoreParams cannot be changed after it is built (FrozenInstanceError is an
+    AttributeError; the compiled build raises the latter)."""
     p = core_params(make_config())
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(AttributeError):
         p.recovery_cycles = 1  # type: ignore[misc]

@@ -73,9 +73,8 @@ from cps_controller.core.joystick import JoystickMap
 from cps_controller.core.metering import Meter
 from cps_controller.core.params import CoreParams, FaultExit, SensorFaultPolicy
 from cps_controller.core.plausibility import Plausibility
-from cps_controller.core.quadrant import STATE_TABLE
+from cps_controller.core.quadrant import STATE_FALLBACK, STATE_O, STATE_SAFE, STATE_TABLE
 from cps_controller.core.state import CoreState, StepResult
-from cps_controller.core.states import STATE_FALLBACK, STATE_O, STATE_SAFE
 from cps_controller.core.supervision import ChamberFilter, Supervisor
 from cps_controller.core.transitions import TransitionManager
 from cps_controller.core.types import ControlState, Event, Inputs, Outputs
@@ -91,8 +90,8 @@ _SATURATING_MAX: Final = 1 << 30
 _NORMAL: Final = tuple(s in STATE_TABLE for s in S)
 _DIRECTION: Final = tuple(STATE_TABLE[s].direction if s in STATE_TABLE else 0 for s in S)
 _NO_EVENTS: tuple[Event, ...] = ()
-_NO_PLAUSIBILITY: tuple[int, float, float, Event | None] = (0, 0.0, 0.0, None)
-_NO_CROSSOVER: tuple[Event | None, Event | None] = (None, None)
+_NO_PLAUSIBILITY: Final[tuple[int, float, float, Event | None]] = (0, 0.0, 0.0, None)
+_NO_CROSSOVER: Final[tuple[Event | None, Event | None]] = (None, None)
 _NAN: Final = math.nan
 _new_tuple = tuple.__new__
 
@@ -199,7 +198,7 @@ class Controller:
                 state, chamber_fault, cflags, external_active, enable_now, neutral)
             flags |= memory_flags
         # 3. quadrant
-        force, bands = self._quadrant(p_a, p_b, p_s, p_t, chamber_fault)
+        force, bands = self._quadrant(p_a, p_b, p_s, p_t, chamber_fault or awaiting)
         # 4. transitions
         safe = (external_active or external_latched or (sensor_fault and self._policy_safe)
                 or latched)
@@ -349,14 +348,15 @@ class Controller:
                 LATCHED if memory.latched else 0)
 
     def _quadrant(
-        self, p_a: float, p_b: float, p_s: float, p_t: float, chamber_fault: bool
+        self, p_a: float, p_b: float, p_s: float, p_t: float, unusable: bool
     ) -> tuple[float, ForceBands]:
         """Stage 3, quadrant: the load force and the force bands it is judged against.
 
-        Reads the chamber readings in use and p_S, p_T (Pa). Returns (F = p_A A_P - p_B A_R in
-        N, NaN when the chamber readings are unusable; Table 1's bands at p_S, p_T).
+        Reads the chamber readings in use and p_S, p_T (Pa) and whether the readings are
+        unusable (a chamber fault, or the first frame still awaited). Returns (F = p_A A_P -
+        p_B A_R in N, NaN when unusable; Table 1's bands at p_S, p_T).
         """
-        force = _NAN if chamber_fault else load_force_n(p_a, p_b, self._a_p, self._a_r)
+        force = _NAN if unusable else load_force_n(p_a, p_b, self._a_p, self._a_r)
         if p_s == self._fixed_supply_pa and p_t == self._fixed_tank_pa:
             return force, self._fixed_bands
         return force, force_bands(p_s, p_t, self._a_p, self._a_r)

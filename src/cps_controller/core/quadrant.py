@@ -22,10 +22,9 @@ as the paper describes.
 from __future__ import annotations
 
 from enum import IntEnum
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from cps_controller.core.force import ForceBands
-from cps_controller.core.states import STATE_I_F, STATE_I_R, STATE_II, STATE_III, STATE_IV
 from cps_controller.core.types import ControlState
 
 __all__ = [
@@ -35,6 +34,14 @@ __all__ = [
     "MOVING_STATES",
     "PA",
     "PB",
+    "STATE_FALLBACK",
+    "STATE_II",
+    "STATE_III",
+    "STATE_IV",
+    "STATE_I_F",
+    "STATE_I_R",
+    "STATE_O",
+    "STATE_SAFE",
     "STATE_TABLE",
     "VALVE_NAMES",
     "DpKind",
@@ -80,6 +87,17 @@ class StateSpec(NamedTuple):
 
 _C, _O, _M = Role.CLOSED, Role.OPEN, Role.METER
 S = ControlState
+# Every state as a module constant for the cycle: an enum member looked up on its class
+# (``ControlState.I_R``) goes through the enum's metaclass and costs several times a global's
+# lookup. They are the members themselves (``STATE_I_R is ControlState.I_R``).
+STATE_O: Final = S.O
+STATE_I_R: Final = S.I_R
+STATE_I_F: Final = S.I_F
+STATE_II: Final = S.II
+STATE_III: Final = S.III
+STATE_IV: Final = S.IV
+STATE_FALLBACK: Final = S.FALLBACK
+STATE_SAFE: Final = S.SAFE
 STATE_TABLE: dict[ControlState, StateSpec] = {
     S.O: StateSpec(S.O, 0, False, (_C, _C, _C, _C), -1, True, DpKind.NONE),
     S.I_R: StateSpec(S.I_R, 1, True, (_M, _C, _O, _C), PA, True, DpKind.SUPPLY_TO_A),

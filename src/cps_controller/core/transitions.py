@@ -43,14 +43,14 @@ from typing import Final
 
 from cps_controller.core.force import ForceBands
 from cps_controller.core.params import CoreParams
-from cps_controller.core.quadrant import table1_state
-from cps_controller.core.states import (
+from cps_controller.core.quadrant import (
     STATE_I_F,
     STATE_I_R,
     STATE_II,
     STATE_III,
     STATE_IV,
     STATE_O,
+    table1_state,
 )
 from cps_controller.core.types import ControlState
 from cps_controller.hydraulics.valve_map import ValveCharacteristicModel

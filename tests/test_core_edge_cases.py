@@ -1,4 +1,5 @@
-"""Safety and correctness fixes from the core review: one behaviour per test."""
+"""Edge cases of the safety behaviour, one behaviour per test: pressures above supply, rejected
+frames, restart rules, reversals in FALLBACK, unknown fault bits, load force without an estimate."""
 
 from __future__ import annotations
 
