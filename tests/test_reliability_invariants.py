@@ -220,8 +220,8 @@ class EnergisesClosedValve:
         return StepResult(result.state, out, result.events)
 
 
-@pytest.mark.skipif(is_compiled("cps_controller.cycle.parts"),
-                    reason="replaces Controller inside cycle.parts, compiled in this build")
+@pytest.mark.skipif(is_compiled("cps_controller.sim.lockstep"),
+                    reason="the compiled sim.lockstep accepts only a real Controller")
 def test_simulate_exits_1_and_flags_the_summary_on_a_violation(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """simulate with a controller that breaks Table 1 exits 1; the summary lists the
