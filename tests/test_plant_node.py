@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import pytest
 
 from cps_controller.canio.contract import Accepted, Contract
 from cps_controller.config import CpsConfig, load_config
+from cps_controller.errors import ConfigError
 from cps_controller.hydraulics.valve_map import IdealValve
 from cps_controller.plant.model import Plant
-from cps_controller.plant.node import PlantNode
+from cps_controller.plant.node import PlantNode, ScriptedSensorFault
+from cps_controller.plant.params import plant_params
 from cps_controller.sim.scenario import SensorFaultEvent
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
@@ -18,7 +23,7 @@ DT = 0.0015
 
 
 def setup(
-    overrides: list[str] | None = None, faults: list[SensorFaultEvent] | None = None
+    overrides: list[str] | None = None, faults: Sequence[ScriptedSensorFault] | None = None
 ) -> tuple[CpsConfig, Contract, PlantNode]:
     cfg = load_config(PAPER, overrides or [])
     v = cfg.valves
@@ -26,7 +31,8 @@ def setup(
         v.nominal_flow_m3_s, v.nominal_pressure_drop_pa, v.opening_current_ma, v.max_current_ma
     )
     contract = Contract.from_config(cfg)
-    node = PlantNode(cfg, contract, Plant(cfg, ch, position_m=0.2), sensor_faults=faults or [])
+    plant = Plant(plant_params(cfg), ch, position_m=0.2)
+    node = PlantNode(cfg, contract, plant, cfg.cycle.period.s, sensor_faults=faults or ())
     return cfg, contract, node
 
 
@@ -133,3 +139,37 @@ def test_error_remote_and_fd_frames_with_the_currents_id_are_not_commands() -> N
         node.on_frame(msg, k * DT)
     assert node.currents_at(2 * DT) == (0.0, 0.0, 0.0, 0.0)
     assert node.counters.currents_accepted == 0
+
+
+def test_the_node_integrates_the_period_it_is_given() -> None:
+    """Each advance() integrates the builder's period, not one the node reads itself."""
+    cfg = load_config(PAPER)
+    v = cfg.valves
+    ch = IdealValve(
+        v.nominal_flow_m3_s, v.nominal_pressure_drop_pa, v.opening_current_ma, v.max_current_ma
+    )
+    contract = Contract.from_config(cfg)
+    node = PlantNode(cfg, contract, Plant(plant_params(cfg), ch, position_m=0.2), 0.003)
+    node.advance(0.0)
+    node.advance(0.003)
+    assert node.plant.time_s == 0.006
+    with pytest.raises(ConfigError, match=r"plant node period 0\.0 s: expected > 0"):
+        PlantNode(cfg, contract, Plant(plant_params(cfg), ch, position_m=0.2), 0.0)
+
+
+@dataclass(frozen=True)
+class ChamberFault:
+    """A sensor fault of the plain shape the node asks for (no scenario model)."""
+
+    t_s: float
+    chamber: str
+    mode: str
+    value_bar: float = 500.0
+
+
+def test_sensor_faults_need_only_their_shape() -> None:
+    """Any object with t_s, chamber, mode and value_bar scripts a transducer fault."""
+    fault = ChamberFault(0.0, "b", "out_of_range", 321.0)
+    _, contract, node = setup(faults=[fault])
+    values = decode(contract, "chamber", node.sense(0.0)[0])
+    assert values["pressure_b"] == 321.0 and values["status_a"] == 0

@@ -17,10 +17,11 @@ from scipy.integrate import solve_ivp
 from cps_controller.config import load_config
 from cps_controller.hydraulics.orifice import orifice_root_regularised
 from cps_controller.hydraulics.valve_map import IdealValve
-from cps_controller.plant.driver import run_currents
 from cps_controller.plant.loads import Breakpoint, RampProfile
 from cps_controller.plant.model import Plant
+from cps_controller.plant.params import plant_params
 from cps_controller.plant.valves import Currents
+from plant_trace import run_currents
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 DT = 0.0015
@@ -53,7 +54,7 @@ def test_plant_matches_radau_reference_on_fig4_sequence() -> None:
     ch = IdealValve(
         v.nominal_flow_m3_s, v.nominal_pressure_drop_pa, v.opening_current_ma, v.max_current_ma
     )
-    plant = Plant(cfg, ch, position_m=0.1, pressure_a_pa=20e5, pressure_b_pa=20e5)
+    plant = Plant(plant_params(cfg), ch, position_m=0.1, pressure_a_pa=20e5, pressure_b_pa=20e5)
     load = RampProfile([Breakpoint(1.0, 40e3, 0.4), Breakpoint(2.9, 0.0, 0.4)])
     steps = round(4.2 / DT)
     trace = run_currents(plant, DT, steps, currents_at, load)
@@ -130,7 +131,7 @@ def test_plant_converges_with_second_order_in_the_substep(substeps: int) -> None
     steps = round(1.0 / DT)
     runs = []
     for c in (cfg_fine, cfg, cfg_half):
-        trace = run_currents(Plant(c, ch, position_m=0.1), DT, steps, currents_at)
+        trace = run_currents(Plant(plant_params(c), ch, position_m=0.1), DT, steps, currents_at)
         runs.append(np.array([s.pressure_a_pa for s in trace.samples]))
     coarse_err = np.abs(runs[1] - runs[0]).max()
     half_err = np.abs(runs[2] - runs[0]).max()

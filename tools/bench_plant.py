@@ -19,6 +19,7 @@ from cps_controller.config import CpsConfig, load_config
 from cps_controller.errors import CpsError
 from cps_controller.hydraulics.valve_map import IdealValve, ValveCharacteristicModel
 from cps_controller.plant.model import Plant
+from cps_controller.plant.params import plant_params
 from cps_controller.plant.valves import Currents
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +50,7 @@ def characteristic(cfg: CpsConfig) -> tuple[ValveCharacteristicModel, str]:
 
 def run(cfg: CpsConfig, seconds: float) -> tuple[float, str]:
     ch, kind = characteristic(cfg)
-    plant = Plant(cfg, ch, position_m=0.1)
+    plant = Plant(plant_params(cfg), ch, position_m=0.1)
     dt = cfg.cycle.period_s
     steps = round(seconds / dt)
     # Precompute commands so the timing holds the plant step alone.

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from cps_controller.errors import ValveMapError
-from cps_controller.hydraulics.orifice import orifice_root_regularised
+from cps_controller.hydraulics.orifice import orifice_root
 
 __all__ = [
     "GridProblem",
@@ -57,10 +57,10 @@ class ValveCharacteristicModel(Protocol):
         (I - I_open) / (I_max - I_open) between, 1 at >= I_max."""
         ...
 
-    def flow_m3_s(self, current_ma: float, dp_pa: float, regularisation_pa: float = 0.0) -> float:
+    def flow_m3_s(self, current_ma: float, dp_pa: float) -> float:
         """Forward static flow in the direction of dp (odd in dp: dp < 0 gives negative flow,
-        the seat valve passes both ways), 0 for current <= I_open. regularisation_pa > 0
-        smooths the root near dp = 0 (the plant's Gamma); 0 = exact root."""
+        the seat valve passes both ways), 0 for current <= I_open; the exact root of Eq. 12
+        (the plant regularises it near dp = 0 itself, hydraulics.orifice)."""
         ...
 
     def current_ma(self, flow_m3_s: float, dp_pa: float) -> float:
@@ -128,12 +128,12 @@ class IdealValve:
         """Normalised opening xi in [0, 1] (0 at <= I_open, 1 at >= I_max)."""
         return _opening(current_ma, self.opening_current_ma, self.max_current_ma)
 
-    def flow_m3_s(self, current_ma: float, dp_pa: float, regularisation_pa: float = 0.0) -> float:
+    def flow_m3_s(self, current_ma: float, dp_pa: float) -> float:
         """Flow in m^3/s, odd in ``dp_pa``; 0 for current <= I_open."""
         xi = _opening(current_ma, self.opening_current_ma, self.max_current_ma)
         if xi == 0.0:
             return 0.0
-        return xi * self._q_n * orifice_root_regularised(dp_pa, self._p_n, regularisation_pa)
+        return xi * self._q_n * orifice_root(dp_pa, self._p_n)
 
     def current_ma(self, flow_m3_s: float, dp_pa: float) -> float:
         """Current in mA passing ``flow_m3_s`` at ``dp_pa`` (Eq. 3 and the current law)."""
@@ -141,7 +141,7 @@ class IdealValve:
             return 0.0
         if not dp_pa > 0.0:
             return self.max_current_ma
-        full_flow = self._q_n * math.sqrt(dp_pa / self._p_n)
+        full_flow = self._q_n * orifice_root(dp_pa, self._p_n)
         if not full_flow > 0.0:  # dp so small that the root underflows: the singularity
             return self.max_current_ma
         xi = flow_m3_s / full_flow
@@ -325,7 +325,9 @@ class MeasuredValveMap:
         # Flow coefficient k = q / sqrt(dp): nearly independent of dp for an orifice, so linear
         # interpolation between pressure-drop rows is accurate and the end rows extrapolate
         # with the square-root law.
-        self._coeff = [[q / math.sqrt(d) for q in row] for row, d in zip(flows, dps, strict=True)]
+        self._coeff = [
+            [q / orifice_root(d, 1.0) for q in row] for row, d in zip(flows, dps, strict=True)
+        ]
         self.opening_current_ma = currents[i_open]
         self.max_current_ma = currents[-1]
         self._span_ma = self.max_current_ma - self.opening_current_ma
@@ -361,7 +363,7 @@ class MeasuredValveMap:
         j = bisect_right(dps, dp_abs_pa) - 1
         return j, (dp_abs_pa - dps[j]) / (dps[j + 1] - dps[j])
 
-    def flow_m3_s(self, current_ma: float, dp_pa: float, regularisation_pa: float = 0.0) -> float:
+    def flow_m3_s(self, current_ma: float, dp_pa: float) -> float:
         """Flow in m^3/s, odd in ``dp_pa``; 0 for current <= I_open; NaN dp gives NaN."""
         if not current_ma > self.opening_current_ma:
             return 0.0
@@ -382,8 +384,8 @@ class MeasuredValveMap:
             row1 = self._coeff[j + 1]
             k1 = row1[i] + t * (row1[i + 1] - row1[i])
             k += w * (k1 - k)
-        # orifice_root_regularised with p_N = 1 Pa is sign(dp) sqrt(|dp|) outside Gamma.
-        return k * orifice_root_regularised(dp_pa, 1.0, regularisation_pa)
+        # orifice_root with p_N = 1 Pa is sign(dp) sqrt(|dp|): the coefficient is per sqrt(Pa).
+        return k * orifice_root(dp_pa, 1.0)
 
     def current_ma(self, flow_m3_s: float, dp_pa: float) -> float:
         """Current in mA passing ``flow_m3_s`` at ``dp_pa``; see the module docstring."""
@@ -391,7 +393,7 @@ class MeasuredValveMap:
             return 0.0
         if not dp_pa > 0.0:
             return self.max_current_ma
-        target = flow_m3_s / math.sqrt(dp_pa)
+        target = flow_m3_s / orifice_root(dp_pa, 1.0)  # per sqrt(Pa), as the coefficients
         j, w = self._dp_cell(dp_pa)
         row = self._coeff[j]
         row1 = self._coeff[j + 1] if w > 0.0 else row

@@ -18,6 +18,7 @@ from __future__ import annotations
 import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 
@@ -27,12 +28,31 @@ from cps_controller.errors import ConfigError
 from cps_controller.plant.machine_faults import PlantFaults
 from cps_controller.plant.model import Plant
 from cps_controller.plant.valves import Currents
-from cps_controller.sim.scenario import SensorFaultEvent
 from cps_controller.units import BAR_TO_PA
 
 STATUS_OK, STATUS_ERROR = 0, 1
 _EPS_S = 1e-9
 _OFF: Currents = (0.0, 0.0, 0.0, 0.0)
+
+
+class ScriptedSensorFault(Protocol):
+    """A scripted chamber-transducer fault, as a scenario states it (the plant needs no more).
+
+    From ``t_s`` (s, >= 0) on, the transducer of ``chamber`` ("a" or "b") reports status error
+    (``mode`` "error"), freezes its reading ("stuck") or reads ``value_bar`` ("out_of_range").
+    """
+
+    @property
+    def t_s(self) -> float: ...
+
+    @property
+    def chamber(self) -> str: ...
+
+    @property
+    def mode(self) -> str: ...
+
+    @property
+    def value_bar(self) -> float: ...
 
 
 @dataclass(slots=True)
@@ -54,9 +74,10 @@ class NodeCounters:
 class PlantNode:
     """Wraps a :class:`Plant` with valve drivers and sensors speaking the CAN contract.
 
+    ``period_s`` is the step each :meth:`advance` integrates (s, > 0: the controller's cycle).
     ``load_at(t)`` is the external load (N, compressive positive), evaluated mid-step.
     ``sensor_faults`` are scenario events applied to the chamber frame; ``faults`` are injected
-    plant faults (:mod:`.faults`: transducers, stuck poppets, supply collapse).
+    plant faults (:mod:`.machine_faults`: transducers, stuck poppets, supply collapse).
     """
 
     def __init__(
@@ -64,14 +85,17 @@ class PlantNode:
         cfg: CpsConfig,
         contract: Contract,
         plant: Plant,
+        period_s: float,
         load_at: Callable[[float], float] | None = None,
-        sensor_faults: Sequence[SensorFaultEvent] = (),
+        sensor_faults: Sequence[ScriptedSensorFault] = (),
         faults: PlantFaults | None = None,
     ) -> None:
         if cfg.plant is None:
             raise ConfigError(f"{cfg.name}: the plant node needs a [plant] section")
         self.plant = plant
-        self.period_s = cfg.cycle.period.s
+        if not period_s > 0.0:
+            raise ConfigError(f"{cfg.name}: plant node period {period_s!r} s: expected > 0")
+        self.period_s = period_s
         self.supply_period_s = contract.cycle_time_s("supply")  # the DBC's, 10 ms in ours
         self.driver_timeout_s = cfg.plant.driver_timeout_ms * 1e-3
         self.noise_bar = cfg.plant.sensor_noise_bar

@@ -18,6 +18,7 @@ from cps_controller.plant.loads import Breakpoint, RampProfile
 from cps_controller.plant.model import Plant
 from cps_controller.plant.node import PlantNode
 from cps_controller.plant.operator import PositionOperator, ScriptedOperator
+from cps_controller.plant.params import plant_params
 from cps_controller.sim.scenario import (
     PositionTrajectory,
     Scenario,
@@ -89,7 +90,7 @@ def build_machine(
     (normally ``scenario.load_parameters(...)``) with the valves' static ``characteristic``."""
     pa0, pb0 = scenario.initial_pressures_pa()
     plant = Plant(
-        cfg,
+        plant_params(cfg),
         characteristic,
         position_m=scenario.initial_position_m,
         pressure_a_pa=pa0,
@@ -98,7 +99,8 @@ def build_machine(
         initial_load_n=scenario.load_profile_n()(0.0),
     )
     load_at = scenario.load_profile_n()
-    node = PlantNode(cfg, contract, plant, load_at=load_at, sensor_faults=scenario.sensor_faults())
+    node = PlantNode(cfg, contract, plant, cfg.cycle.period.s, load_at=load_at,
+                     sensor_faults=scenario.sensor_faults())
     loss = scenario.joystick_loss()
     loss_time = None if loss is None else loss.t_s
     loss_mode = "drop" if loss is None else loss.mode

@@ -1,4 +1,4 @@
-"""A plant-level driver for tests and benchmarks: run a :class:`Plant` on a current sequence.
+"""Test helper: run a :class:`Plant` on a current sequence and keep its trace.
 
 No CAN, no controller: the currents come from a function of time (the command held over each
 step), the external load from another. Returns the sampled trajectory as plain lists.
