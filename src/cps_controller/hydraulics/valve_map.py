@@ -168,13 +168,49 @@ def check_grid(
 ) -> GridProblem | None:
     """Return the first problem of a map grid, or None if it is usable.
 
-    Checks: enough points, finite values, strictly ascending currents (>= 0) and pressure drops
-    (> 0), a full matrix, flows >= 0 and non-decreasing in current at each pressure drop, zero
-    flow at every current <= the opening current (derived as the largest current with zero flow
-    everywhere when not given; it must be a grid current).
+    Checks, in this order: enough points, finite values, strictly ascending currents (>= 0) and
+    pressure drops (> 0), a full matrix, flows >= 0 and non-decreasing in current at each
+    pressure drop, zero flow at every current <= the opening current (derived as the largest
+    current with zero flow everywhere when not given; it must be a grid current), enough
+    currents above it, and some flow somewhere.
     """
-    n_dp = len(pressure_drops_pa)
     n_i = len(currents_ma)
+    problem = _axes_problem(currents_ma, pressure_drops_pa)
+    if problem is None:
+        problem = _flows_problem(flows_m3_s, len(pressure_drops_pa), n_i)
+    if problem is not None:
+        return problem
+    if opening_current_ma is None:
+        i_open = _derived_opening_index(flows_m3_s, n_i)
+        if i_open < 0:
+            return GridProblem(
+                0,
+                0,
+                "flow_l_min",
+                "no current with zero flow: the map must include the closed valve",
+            )
+    else:
+        i_open, problem = _given_opening(currents_ma, flows_m3_s, opening_current_ma)
+        if problem is not None:
+            return problem
+    if n_i - 1 - i_open < MIN_CURRENTS_ABOVE_OPENING:
+        return GridProblem(
+            -1,
+            -1,
+            "current_mA",
+            f"{n_i - 1 - i_open} current(s) above the opening current; need at "
+            f"least {MIN_CURRENTS_ABOVE_OPENING}",
+        )
+    if all(row[-1] == 0.0 for row in flows_m3_s):
+        return GridProblem(-1, n_i - 1, "flow_l_min", "the valve never passes flow")
+    return None
+
+
+def _axes_problem(
+    currents_ma: Sequence[float], pressure_drops_pa: Sequence[float]
+) -> GridProblem | None:
+    """The first problem of the two axes: enough pressure drops, both finite and ascending."""
+    n_dp = len(pressure_drops_pa)
     if n_dp < MIN_PRESSURE_DROPS:
         return GridProblem(
             -1,
@@ -196,6 +232,13 @@ def check_grid(
             return GridProblem(
                 j, -1, "pressure_drop_bar", f"pressure drops not strictly ascending at {d!r} Pa"
             )
+    return None
+
+
+def _flows_problem(
+    flows_m3_s: Sequence[Sequence[float]], n_dp: int, n_i: int
+) -> GridProblem | None:
+    """The first problem of the flow matrix: its shape, finite flows >= 0, monotone rows."""
     if len(flows_m3_s) != n_dp:
         return GridProblem(
             -1, -1, "flow_l_min", f"{len(flows_m3_s)} flow rows for {n_dp} pressure drops"
@@ -210,48 +253,36 @@ def check_grid(
                 return GridProblem(
                     j, i, "flow_l_min", "flow decreases with current (the map must be monotone)"
                 )
-    if opening_current_ma is None:
-        i_open = _derived_opening_index(flows_m3_s, n_i)
-        if i_open < 0:
-            return GridProblem(
-                0,
-                0,
-                "flow_l_min",
-                "no current with zero flow: the map must include the closed valve",
-            )
-    else:
-        i_open = -1
-        for i, c in enumerate(currents_ma):
-            if c == opening_current_ma:
-                i_open = i
-        if i_open < 0:
-            return GridProblem(
-                -1,
-                -1,
-                "current_mA",
-                f"opening current {opening_current_ma!r} mA is not a grid current",
-            )
-        for j, row in enumerate(flows_m3_s):
-            for i in range(i_open + 1):
-                if row[i] != 0.0:
-                    return GridProblem(
-                        j,
-                        i,
-                        "flow_l_min",
-                        f"flow {row[i]!r} at or below the opening current "
-                        f"{opening_current_ma!r} mA: expected 0",
-                    )
-    if n_i - 1 - i_open < MIN_CURRENTS_ABOVE_OPENING:
-        return GridProblem(
+    return None
+
+
+def _given_opening(
+    currents_ma: Sequence[float], flows_m3_s: Sequence[Sequence[float]], opening_current_ma: float
+) -> tuple[int, GridProblem | None]:
+    """The grid index of a given opening current, and the first problem with it: not a grid
+    current, or flow at or below it."""
+    i_open = -1
+    for i, c in enumerate(currents_ma):
+        if c == opening_current_ma:
+            i_open = i
+    if i_open < 0:
+        return i_open, GridProblem(
             -1,
             -1,
             "current_mA",
-            f"{n_i - 1 - i_open} current(s) above the opening current; need at "
-            f"least {MIN_CURRENTS_ABOVE_OPENING}",
+            f"opening current {opening_current_ma!r} mA is not a grid current",
         )
-    if all(row[-1] == 0.0 for row in flows_m3_s):
-        return GridProblem(-1, n_i - 1, "flow_l_min", "the valve never passes flow")
-    return None
+    for j, row in enumerate(flows_m3_s):
+        for i in range(i_open + 1):
+            if row[i] != 0.0:
+                return i_open, GridProblem(
+                    j,
+                    i,
+                    "flow_l_min",
+                    f"flow {row[i]!r} at or below the opening current "
+                    f"{opening_current_ma!r} mA: expected 0",
+                )
+    return i_open, None
 
 
 def _derived_opening_index(flows: Sequence[Sequence[float]], n_i: int) -> int:

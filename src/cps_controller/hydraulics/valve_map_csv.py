@@ -87,8 +87,37 @@ def load_valve_map(path: Path) -> MeasuredValveMap:
     if body_start >= len(lines):
         raise ValveMapError(f"{path}: no column header; expected {','.join(COLUMNS)}")
     rows = list(csv.reader(lines[body_start:]))
-    names = [name.strip() for name in rows[0]]
     header_line = body_start + 1
+    index = _column_index(path, header_line, [name.strip() for name in rows[0]])
+    cells, lines_of = _cells(path, header_line, rows, index)
+    dps_bar = sorted({dp for dp, _ in cells})
+    currents = sorted({c for _, c in cells})
+    for dp in dps_bar:
+        for current in currents:
+            if (dp, current) not in cells:
+                raise ValveMapError(
+                    f"{path}: incomplete grid: no row for current_mA={current:g} at "
+                    f"pressure_drop_bar={dp:g} (every current at every pressure drop is needed)"
+                )
+    flows = [[cells[(dp, c)] * L_MIN_TO_M3_S for c in currents] for dp in dps_bar]
+    dps_pa = [dp * BAR_TO_PA for dp in dps_bar]
+    opening = _header_opening_ma(path, header)
+    problem = check_grid(currents, dps_pa, flows, opening)
+    if problem is not None:
+        where = f"{path}"
+        if problem.row >= 0 and problem.col >= 0:
+            where += f": line {lines_of[(dps_bar[problem.row], currents[problem.col])]}"
+        elif problem.row >= 0:
+            where += f": pressure_drop_bar={dps_bar[problem.row]:g}"
+        elif problem.col >= 0:
+            where += f": current_mA={currents[problem.col]:g}"
+        raise ValveMapError(f"{where}, column {problem.column}: {problem.message}")
+    source = header.get("source", "")
+    return MeasuredValveMap(currents, dps_pa, flows, opening, source=source)
+
+
+def _column_index(path: Path, header_line: int, names: list[str]) -> dict[str, int]:
+    """Where each of :data:`COLUMNS` is in the header row ``names`` (each exactly once)."""
     for name in names:
         if name not in COLUMNS:
             raise ValveMapError(
@@ -103,15 +132,26 @@ def load_valve_map(path: Path) -> MeasuredValveMap:
                 f"(found {names.count(column)})"
             )
         index[column] = names.index(column)
+    return index
 
+
+def _cells(
+    path: Path, header_line: int, rows: list[list[str]], index: dict[str, int]
+) -> tuple[dict[tuple[float, float], float], dict[tuple[float, float], int]]:
+    """The grid points of the data rows: flow (l/min) and line number per (dp bar, current mA).
+
+    Blank rows are skipped, rows at 0 bar dropped (they must carry no flow).
+    """
     cells: dict[tuple[float, float], float] = {}
     lines_of: dict[tuple[float, float], int] = {}
     for offset, row in enumerate(rows[1:], start=1):
         line_no = header_line + offset
         if not row or all(not field.strip() for field in row):
             continue
-        if len(row) != len(names):
-            raise ValveMapError(f"{path}: line {line_no}: {len(row)} fields, expected {len(names)}")
+        if len(row) != len(rows[0]):
+            raise ValveMapError(
+                f"{path}: line {line_no}: {len(row)} fields, expected {len(rows[0])}"
+            )
         current = _number(path, line_no, "current_mA", row[index["current_mA"]].strip())
         dp_bar = _number(
             path, line_no, "pressure_drop_bar", row[index["pressure_drop_bar"]].strip()
@@ -136,39 +176,15 @@ def load_valve_map(path: Path) -> MeasuredValveMap:
             )
         cells[key] = flow
         lines_of[key] = line_no
+    return cells, lines_of
 
-    dps_bar = sorted({dp for dp, _ in cells})
-    currents = sorted({c for _, c in cells})
-    for dp in dps_bar:
-        for current in currents:
-            if (dp, current) not in cells:
-                raise ValveMapError(
-                    f"{path}: incomplete grid: no row for current_mA={current:g} at "
-                    f"pressure_drop_bar={dp:g} (every current at every pressure drop is needed)"
-                )
-    flows = [[cells[(dp, c)] * L_MIN_TO_M3_S for c in currents] for dp in dps_bar]
-    dps_pa = [dp * BAR_TO_PA for dp in dps_bar]
 
-    opening: float | None = None
-    if "opening_current_ma" in header:
-        text = header["opening_current_ma"]
-        try:
-            opening = float(text)
-        except ValueError as err:
-            raise ValveMapError(
-                f"{path}: header opening_current_mA: {text!r} is not a number"
-            ) from err
-
-    problem = check_grid(currents, dps_pa, flows, opening)
-    if problem is not None:
-        where = f"{path}"
-        if problem.row >= 0 and problem.col >= 0:
-            key = (dps_bar[problem.row], currents[problem.col])
-            where += f": line {lines_of[key]}"
-        elif problem.row >= 0:
-            where += f": pressure_drop_bar={dps_bar[problem.row]:g}"
-        elif problem.col >= 0:
-            where += f": current_mA={currents[problem.col]:g}"
-        raise ValveMapError(f"{where}, column {problem.column}: {problem.message}")
-    source = header.get("source", "")
-    return MeasuredValveMap(currents, dps_pa, flows, opening, source=source)
+def _header_opening_ma(path: Path, header: dict[str, str]) -> float | None:
+    """The header's ``opening_current_mA`` (mA), or None when the file does not state it."""
+    if "opening_current_ma" not in header:
+        return None
+    text = header["opening_current_ma"]
+    try:
+        return float(text)
+    except ValueError as err:
+        raise ValveMapError(f"{path}: header opening_current_mA: {text!r} is not a number") from err
