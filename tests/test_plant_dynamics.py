@@ -14,19 +14,25 @@ from cps_controller.hydraulics.orifice import (
     regularised_flow,
     regularised_flow_conductance,
 )
+from cps_controller.hydraulics.valve_map import IdealValve
 from cps_controller.plant.dynamics import (
     PlantInputs,
     PlantState,
     chamber_capacitances,
     derivative,
     equilibrium_pressures_pa,
+    flow_coefficients,
+    valve_drops_pa,
     valve_flows,
 )
 from cps_controller.plant.integrator import ros2_step
+from cps_controller.plant.model import Plant
 from cps_controller.plant.params import PlantParams, plant_params
+from cps_controller.plant.valves import ValveDynamics
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_simulation.toml"
 PARAMS: PlantParams = plant_params(load_config(PAPER))
+DT = 0.0015
 LAW = PARAMS.orifice
 CONSTANTS = (LAW.gamma_pa, LAW.inv_sqrt_nominal, LAW.band_scale_per_pa, LAW.inv_gamma_sq_per_pa2)
 GAMMA = LAW.gamma_pa
@@ -142,3 +148,32 @@ def test_capacitance_is_largest_where_the_chamber_is_smallest() -> None:
     assert a0 > a1 and b1 > b0
     assert chamber_capacitances(-0.1, PARAMS) == (a0, b0)
     assert chamber_capacitances(PARAMS.stroke_m + 0.1, PARAMS) == (a1, b1)
+
+
+def test_the_plant_wrapper_steps_the_pure_functions() -> None:
+    """Plant.step is flow_coefficients then ros2_step on Plant.state, bit for bit: the wrapper
+    only carries state from one step to the next."""
+    cfg = load_config(PAPER)
+    v = cfg.valves
+    ch = IdealValve(
+        v.nominal_flow_m3_s, v.nominal_pressure_drop_pa, v.opening_current_ma, v.max_current_ma
+    )
+    plant = Plant(PARAMS, ch, position_m=0.2)
+    for k in range(200):
+        command = (900.0, 0.0, 0.0, 1600.0) if k < 120 else (0.0, 1600.0, 800.0, 0.0)
+        before = plant.state
+        ps, pt = plant.pressure_s_pa, plant.pressure_t_pa
+        drops = valve_drops_pa(before.pressure_a_pa, before.pressure_b_pa, ps, pt)
+        mirror = ValveDynamics(PARAMS.valve_hysteresis_ma, PARAMS.valve_response_time_s,
+                               PARAMS.max_current_ma)
+        mirror.played_ma = list(plant.valves.played_ma)
+        mirror.effective_ma = list(plant.valves.effective_ma)
+        k_m3_s = flow_coefficients(ch, mirror.advance(DT, command), drops, PARAMS.nominal_dp_pa,
+                                   PARAMS.coefficient_dp_floor_pa)
+        expected = ros2_step(before, (*k_m3_s, 15e3, ps, pt), PARAMS, DT,
+                             plant._cavitating_a, plant._cavitating_b)
+        plant.step(DT, command, 15e3)
+        assert plant.flow_coefficients_m3_s == k_m3_s
+        assert tuple(plant.state) == expected[:4]
+        assert plant.mean_flows_m3_s == expected[8]
+        assert plant.contact_force_n == expected[9]

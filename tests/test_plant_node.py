@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import pytest
@@ -157,14 +157,12 @@ def test_the_node_integrates_the_period_it_is_given() -> None:
         PlantNode(cfg, contract, Plant(plant_params(cfg), ch, position_m=0.2), 0.0)
 
 
-@dataclass(frozen=True)
-class ChamberFault:
-    """A sensor fault of the plain shape the node asks for (no scenario model)."""
-
+# A sensor fault of the plain shape the node asks for (no scenario model).
+class ChamberFault(NamedTuple):
     t_s: float
     chamber: str
     mode: str
-    value_bar: float = 500.0
+    value_bar: float
 
 
 def test_sensor_faults_need_only_their_shape() -> None:

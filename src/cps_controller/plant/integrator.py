@@ -44,11 +44,13 @@ InputVector = tuple[float, float, float, float, float, float, float]
 StepResult = tuple[float, float, float, float, bool, bool, int, bool, Flows, float]
 
 
-# One function on purpose, 100-odd lines: the substep loop runs six times per 1.5 ms step and
-# every value lives in a local of this frame; splitting the stages or the constraints into
-# functions costs a call and a tuple per piece and substep, about 10 % of the step in CPython.
-# For the same reason the right-hand side (dynamics.derivative) and the capacitances are stated
-# inline, in the same operations and order; tests/test_plant_dynamics.py holds them together.
+# One function on purpose, 140 lines: the substep loop runs six times per 1.5 ms step and every
+# value lives in a local of this frame. In CPython a call costs about as much as ten float
+# operations: calling dynamics.derivative at both stages made the step 60 % slower, calling
+# dynamics.chamber_capacitances and end_stop_holds 8 % (measured). So the right-hand side, the
+# capacitances and the stop test of dynamics are stated inline here, in the same operations and
+# order; only the orifice law is called (hydraulics.orifice, its one home).
+# tests/test_plant_dynamics.py proves the loop integrates dynamics.derivative.
 def ros2_step(
     state: StateVector,
     inputs: InputVector,

@@ -28,6 +28,7 @@ from cps_controller.plant.dynamics import (
     PlantState,
     equilibrium_pressures_pa,
     flow_coefficients,
+    valve_drops_pa,
 )
 from cps_controller.plant.integrator import ros2_step
 from cps_controller.plant.loads import GravityLoad
@@ -144,7 +145,7 @@ class Plant:
         ps, pt = self.pressure_s_pa, self.pressure_t_pa
         k = flow_coefficients(
             self.characteristic, self.valves.advance(dt_s, currents_ma),
-            (ps - pa, pa - pt, ps - pb, pb - pt), p.nominal_dp_pa, p.coefficient_dp_floor_pa,
+            valve_drops_pa(pa, pb, ps, pt), p.nominal_dp_pa, p.coefficient_dp_floor_pa,
         )
         self.flow_coefficients_m3_s = k
         force = load_force_n
