@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from cps_controller.errors import ValveMapError
-from cps_controller.hydraulics.orifice import orifice_root_regularised
+from cps_controller.hydraulics.orifice import orifice_root
 
 __all__ = [
     "GridProblem",
@@ -57,10 +57,10 @@ class ValveCharacteristicModel(Protocol):
         (I - I_open) / (I_max - I_open) between, 1 at >= I_max."""
         ...
 
-    def flow_m3_s(self, current_ma: float, dp_pa: float, regularisation_pa: float = 0.0) -> float:
+    def flow_m3_s(self, current_ma: float, dp_pa: float) -> float:
         """Forward static flow in the direction of dp (odd in dp: dp < 0 gives negative flow,
-        the seat valve passes both ways), 0 for current <= I_open. regularisation_pa > 0
-        smooths the root near dp = 0 (the plant's Gamma); 0 = exact root."""
+        the seat valve passes both ways), 0 for current <= I_open; the exact root of Eq. 12
+        (the plant regularises it near dp = 0 itself, hydraulics.orifice)."""
         ...
 
     def current_ma(self, flow_m3_s: float, dp_pa: float) -> float:
@@ -128,12 +128,12 @@ class IdealValve:
         """Normalised opening xi in [0, 1] (0 at <= I_open, 1 at >= I_max)."""
         return _opening(current_ma, self.opening_current_ma, self.max_current_ma)
 
-    def flow_m3_s(self, current_ma: float, dp_pa: float, regularisation_pa: float = 0.0) -> float:
+    def flow_m3_s(self, current_ma: float, dp_pa: float) -> float:
         """Flow in m^3/s, odd in ``dp_pa``; 0 for current <= I_open."""
         xi = _opening(current_ma, self.opening_current_ma, self.max_current_ma)
         if xi == 0.0:
             return 0.0
-        return xi * self._q_n * orifice_root_regularised(dp_pa, self._p_n, regularisation_pa)
+        return xi * self._q_n * orifice_root(dp_pa, self._p_n)
 
     def current_ma(self, flow_m3_s: float, dp_pa: float) -> float:
         """Current in mA passing ``flow_m3_s`` at ``dp_pa`` (Eq. 3 and the current law)."""
@@ -141,7 +141,7 @@ class IdealValve:
             return 0.0
         if not dp_pa > 0.0:
             return self.max_current_ma
-        full_flow = self._q_n * math.sqrt(dp_pa / self._p_n)
+        full_flow = self._q_n * orifice_root(dp_pa, self._p_n)
         if not full_flow > 0.0:  # dp so small that the root underflows: the singularity
             return self.max_current_ma
         xi = flow_m3_s / full_flow
@@ -168,13 +168,49 @@ def check_grid(
 ) -> GridProblem | None:
     """Return the first problem of a map grid, or None if it is usable.
 
-    Checks: enough points, finite values, strictly ascending currents (>= 0) and pressure drops
-    (> 0), a full matrix, flows >= 0 and non-decreasing in current at each pressure drop, zero
-    flow at every current <= the opening current (derived as the largest current with zero flow
-    everywhere when not given; it must be a grid current).
+    Checks, in this order: enough points, finite values, strictly ascending currents (>= 0) and
+    pressure drops (> 0), a full matrix, flows >= 0 and non-decreasing in current at each
+    pressure drop, zero flow at every current <= the opening current (derived as the largest
+    current with zero flow everywhere when not given; it must be a grid current), enough
+    currents above it, and some flow somewhere.
     """
-    n_dp = len(pressure_drops_pa)
     n_i = len(currents_ma)
+    problem = _axes_problem(currents_ma, pressure_drops_pa)
+    if problem is None:
+        problem = _flows_problem(flows_m3_s, len(pressure_drops_pa), n_i)
+    if problem is not None:
+        return problem
+    if opening_current_ma is None:
+        i_open = _derived_opening_index(flows_m3_s, n_i)
+        if i_open < 0:
+            return GridProblem(
+                0,
+                0,
+                "flow_l_min",
+                "no current with zero flow: the map must include the closed valve",
+            )
+    else:
+        i_open, problem = _given_opening(currents_ma, flows_m3_s, opening_current_ma)
+        if problem is not None:
+            return problem
+    if n_i - 1 - i_open < MIN_CURRENTS_ABOVE_OPENING:
+        return GridProblem(
+            -1,
+            -1,
+            "current_mA",
+            f"{n_i - 1 - i_open} current(s) above the opening current; need at "
+            f"least {MIN_CURRENTS_ABOVE_OPENING}",
+        )
+    if all(row[-1] == 0.0 for row in flows_m3_s):
+        return GridProblem(-1, n_i - 1, "flow_l_min", "the valve never passes flow")
+    return None
+
+
+def _axes_problem(
+    currents_ma: Sequence[float], pressure_drops_pa: Sequence[float]
+) -> GridProblem | None:
+    """The first problem of the two axes: enough pressure drops, both finite and ascending."""
+    n_dp = len(pressure_drops_pa)
     if n_dp < MIN_PRESSURE_DROPS:
         return GridProblem(
             -1,
@@ -196,6 +232,13 @@ def check_grid(
             return GridProblem(
                 j, -1, "pressure_drop_bar", f"pressure drops not strictly ascending at {d!r} Pa"
             )
+    return None
+
+
+def _flows_problem(
+    flows_m3_s: Sequence[Sequence[float]], n_dp: int, n_i: int
+) -> GridProblem | None:
+    """The first problem of the flow matrix: its shape, finite flows >= 0, monotone rows."""
     if len(flows_m3_s) != n_dp:
         return GridProblem(
             -1, -1, "flow_l_min", f"{len(flows_m3_s)} flow rows for {n_dp} pressure drops"
@@ -210,48 +253,36 @@ def check_grid(
                 return GridProblem(
                     j, i, "flow_l_min", "flow decreases with current (the map must be monotone)"
                 )
-    if opening_current_ma is None:
-        i_open = _derived_opening_index(flows_m3_s, n_i)
-        if i_open < 0:
-            return GridProblem(
-                0,
-                0,
-                "flow_l_min",
-                "no current with zero flow: the map must include the closed valve",
-            )
-    else:
-        i_open = -1
-        for i, c in enumerate(currents_ma):
-            if c == opening_current_ma:
-                i_open = i
-        if i_open < 0:
-            return GridProblem(
-                -1,
-                -1,
-                "current_mA",
-                f"opening current {opening_current_ma!r} mA is not a grid current",
-            )
-        for j, row in enumerate(flows_m3_s):
-            for i in range(i_open + 1):
-                if row[i] != 0.0:
-                    return GridProblem(
-                        j,
-                        i,
-                        "flow_l_min",
-                        f"flow {row[i]!r} at or below the opening current "
-                        f"{opening_current_ma!r} mA: expected 0",
-                    )
-    if n_i - 1 - i_open < MIN_CURRENTS_ABOVE_OPENING:
-        return GridProblem(
+    return None
+
+
+def _given_opening(
+    currents_ma: Sequence[float], flows_m3_s: Sequence[Sequence[float]], opening_current_ma: float
+) -> tuple[int, GridProblem | None]:
+    """The grid index of a given opening current, and the first problem with it: not a grid
+    current, or flow at or below it."""
+    i_open = -1
+    for i, c in enumerate(currents_ma):
+        if c == opening_current_ma:
+            i_open = i
+    if i_open < 0:
+        return i_open, GridProblem(
             -1,
             -1,
             "current_mA",
-            f"{n_i - 1 - i_open} current(s) above the opening current; need at "
-            f"least {MIN_CURRENTS_ABOVE_OPENING}",
+            f"opening current {opening_current_ma!r} mA is not a grid current",
         )
-    if all(row[-1] == 0.0 for row in flows_m3_s):
-        return GridProblem(-1, n_i - 1, "flow_l_min", "the valve never passes flow")
-    return None
+    for j, row in enumerate(flows_m3_s):
+        for i in range(i_open + 1):
+            if row[i] != 0.0:
+                return i_open, GridProblem(
+                    j,
+                    i,
+                    "flow_l_min",
+                    f"flow {row[i]!r} at or below the opening current "
+                    f"{opening_current_ma!r} mA: expected 0",
+                )
+    return i_open, None
 
 
 def _derived_opening_index(flows: Sequence[Sequence[float]], n_i: int) -> int:
@@ -325,7 +356,9 @@ class MeasuredValveMap:
         # Flow coefficient k = q / sqrt(dp): nearly independent of dp for an orifice, so linear
         # interpolation between pressure-drop rows is accurate and the end rows extrapolate
         # with the square-root law.
-        self._coeff = [[q / math.sqrt(d) for q in row] for row, d in zip(flows, dps, strict=True)]
+        self._coeff = [
+            [q / orifice_root(d, 1.0) for q in row] for row, d in zip(flows, dps, strict=True)
+        ]
         self.opening_current_ma = currents[i_open]
         self.max_current_ma = currents[-1]
         self._span_ma = self.max_current_ma - self.opening_current_ma
@@ -361,7 +394,7 @@ class MeasuredValveMap:
         j = bisect_right(dps, dp_abs_pa) - 1
         return j, (dp_abs_pa - dps[j]) / (dps[j + 1] - dps[j])
 
-    def flow_m3_s(self, current_ma: float, dp_pa: float, regularisation_pa: float = 0.0) -> float:
+    def flow_m3_s(self, current_ma: float, dp_pa: float) -> float:
         """Flow in m^3/s, odd in ``dp_pa``; 0 for current <= I_open; NaN dp gives NaN."""
         if not current_ma > self.opening_current_ma:
             return 0.0
@@ -382,8 +415,8 @@ class MeasuredValveMap:
             row1 = self._coeff[j + 1]
             k1 = row1[i] + t * (row1[i + 1] - row1[i])
             k += w * (k1 - k)
-        # orifice_root_regularised with p_N = 1 Pa is sign(dp) sqrt(|dp|) outside Gamma.
-        return k * orifice_root_regularised(dp_pa, 1.0, regularisation_pa)
+        # orifice_root with p_N = 1 Pa is sign(dp) sqrt(|dp|): the coefficient is per sqrt(Pa).
+        return k * orifice_root(dp_pa, 1.0)
 
     def current_ma(self, flow_m3_s: float, dp_pa: float) -> float:
         """Current in mA passing ``flow_m3_s`` at ``dp_pa``; see the module docstring."""
@@ -391,7 +424,7 @@ class MeasuredValveMap:
             return 0.0
         if not dp_pa > 0.0:
             return self.max_current_ma
-        target = flow_m3_s / math.sqrt(dp_pa)
+        target = flow_m3_s / orifice_root(dp_pa, 1.0)  # per sqrt(Pa), as the coefficients
         j, w = self._dp_cell(dp_pa)
         row = self._coeff[j]
         row1 = self._coeff[j + 1] if w > 0.0 else row
