@@ -8,7 +8,7 @@ import can
 import pytest
 
 from cps_controller.canio.contract import Contract
-from cps_controller.canio.port import InputPort, OutputPort
+from cps_controller.canio.port import InputPort, OutputPort, PortCounters
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import ControlState, FaultFlag, Outputs, SensorStatus
 
@@ -113,6 +113,57 @@ def test_each_rejection_kind_has_its_counter(port: InputPort, contract: Contract
     counters = port.counters
     assert (counters.repeated_counter, counters.counter_jump, counters.wrong_dlc) == (1, 1, 1)
     assert counters.rejected == 3
+
+
+def test_loading_what_a_fed_port_holds_gives_the_same_inputs(
+    port: InputPort, contract: Contract
+) -> None:
+    """The batch-feed hook: a port loaded with what another port holds after feeding snapshots
+    the same Inputs; counts go in through count_checked and read as feed's would."""
+    port.feed(contract.sender("chamber").frame(CHAMBER), 1.000)
+    port.feed(contract.sender("joystick").frame({"deflection": -12.5, "enable": 1}), 1.004)
+    bad = contract.sender("supply").frame(SUPPLY)
+    bad.data[0] ^= 0x01
+    port.feed(bad, 1.005)
+    loaded = InputPort(contract)
+    loaded.load(port.held())
+    loaded.count_checked("chamber", 1, {})
+    loaded.count_checked("joystick", 1, {})
+    loaded.count_checked("supply", 0, {"bad_crc": 1})
+    assert loaded.held() == port.held()
+    assert loaded.groups == port.groups == ("joystick", "chamber", "supply", "position")
+    assert loaded.snapshot(3, 1.010) == port.snapshot(3, 1.010)
+    assert loaded.snapshot(4, 1.011).supply_e2e_error is False  # cleared as usual
+    assert loaded.counters == port.counters
+
+
+def test_a_loaded_rejection_flag_adds_to_the_fed_ones(port: InputPort, contract: Contract) -> None:
+    """load() sets the flags it carries and keeps those a feed set; the snapshot clears all."""
+    bad = contract.sender("chamber").frame(CHAMBER)
+    bad.data[0] ^= 0x01
+    port.feed(bad, 0.0)
+    values, times_s, _rejected = port.held()
+    port.load((values, times_s, (True, False, False, False)))
+    inputs = port.snapshot(1, 0.001)
+    assert inputs.joystick_e2e_error and inputs.chamber_e2e_error
+    assert not inputs.supply_e2e_error
+    port.load((values, times_s, None))
+    assert not port.snapshot(2, 0.002).chamber_e2e_error
+
+
+def test_the_batch_feed_hook_refuses_malformed_updates_and_counts(port: InputPort) -> None:
+    """A load() without one entry per input group, an unknown group or reason, or a negative
+    count is a programming error: ValueError naming what is expected, nothing changed."""
+    before = port.held()
+    with pytest.raises(ValueError, match="joystick, chamber, supply, position"):
+        port.load(((None,) * 3, (None,) * 4, None))
+    with pytest.raises(ValueError, match="not an input group"):
+        port.count_checked("currents", 1, {})
+    with pytest.raises(ValueError, match="bad_crc"):
+        port.count_checked("chamber", 0, {"melted": 1})
+    with pytest.raises(ValueError, match="cannot count -1"):
+        port.count_checked("chamber", 0, {"bad_crc": -1})
+    assert port.held() == before and port.counters == PortCounters()
 
 
 def test_output_frames_decode_to_the_outputs(contract: Contract) -> None:

@@ -11,6 +11,10 @@ carries over from one call to the next, so a long log can be fed in pieces.
 counter. Both are built from the :class:`~cps_controller.canio.contract.Contract`'s signal
 codecs, so a customer DBC works the same; :func:`batch_supported` says when one does not fit
 (payload longer than 8 bytes, signals wider than 52 bits).
+:class:`BatchFeed` is the input port's batch counterpart: it checks a batch of frames of the
+port's input groups and turns them into what the port holds before each cycle, which enters
+the port through its batch-feed hook (:meth:`~cps_controller.canio.port.InputPort.load`,
+:meth:`~cps_controller.canio.port.InputPort.count_checked`).
 
 For offline replay (not real-time: numpy allocates per call).
 """
@@ -18,7 +22,7 @@ For offline replay (not real-time: numpy allocates per call).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final
+from typing import Final, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +30,7 @@ import numpy.typing as npt
 from cps_controller.canio import e2e
 from cps_controller.canio.codec import MessageCodec, SignalCodec
 from cps_controller.canio.contract import Contract, RejectReason, fixed_payload_bits
+from cps_controller.canio.port import InputPort, PortUpdate
 
 #: Verdict codes: 0 accepted, then one per reject reason in this order.
 REASONS: Final = (
@@ -44,6 +49,7 @@ F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 U64 = npt.NDArray[np.uint64]
 I8 = npt.NDArray[np.int8]
+B = npt.NDArray[np.bool_]
 
 _PAIR = np.frombuffer(e2e.CRC8_PAIR_TABLE, np.uint8)
 _TABLE = np.frombuffer(e2e.CRC8_TABLE, np.uint8)
@@ -64,6 +70,30 @@ def batch_supported(contract: Contract, group: str) -> bool:
     """Whether a group's message fits the batch codecs (<= 8 bytes, signals <= 52 bits)."""
     codec = contract.message(group)
     return codec.length <= 8 and all(s.length <= MAX_SIGNAL_BITS for s in codec.signals)
+
+
+def batch_unsupported(contract: Contract) -> str | None:
+    """Why the batch codecs cannot stand in for the contract's (None: they can).
+
+    Every group's message must fit (:func:`batch_supported`), and a default frame of each
+    group must encode and decode to what the contract's own sender and receiver give (a
+    set-up check; the tests prove the agreement over random payloads).
+    """
+    for group in contract.groups:
+        if not batch_supported(contract, group):
+            return f"group {group}: message longer than 8 bytes or signals wider than 52 bits"
+        frame = contract.sender(group).frame({}, 0.0)
+        roles = len(contract.sender(group).roles)
+        word = BatchSender(contract, group).encode([np.full(1, np.nan)] * roles)
+        if int(word[0]) != int.from_bytes(frame.data, "little"):
+            return f"batch encoding of {group} differs from the contract's"
+        expected = contract.receiver(group).accept(frame, 0.0, named=False)
+        checked = BatchReceiver(contract, group).check(
+            np.zeros(1), np.array([frame.dlc], np.int64), np.array([len(frame.data)], np.int64),
+            word)
+        if tuple(checked.values[0].tolist()) != expected:
+            return f"batch decoding of {group} differs from the contract's"
+    return None
 
 
 def _big_words(words: U64, length: int) -> U64:
@@ -212,3 +242,100 @@ class BatchSender:
             little |= crc_of_words(self.id_state, little)
         self._counter = (self._counter + n) & e2e.COUNTER_MASK
         return little
+
+
+class FrameArrays(Protocol):
+    """Frames as arrays, one entry per frame in arrival order (the batch BLF reader's
+    ``FrameBatch``): time (s), 11/29-bit ID, DLC, data length and the first 8 data bytes as a
+    little-endian word."""
+
+    @property
+    def timestamp(self) -> F64: ...
+
+    @property
+    def arbitration_id(self) -> I64: ...
+
+    @property
+    def dlc(self) -> I64: ...
+
+    @property
+    def length(self) -> I64: ...
+
+    @property
+    def word(self) -> U64: ...
+
+
+def count_codes(codes: I8) -> dict[str, int]:
+    """How many verdicts of each reject reason (by its value) are among ``codes``."""
+    counts = np.bincount(codes, minlength=len(REASONS) + 1).tolist()
+    return {REASONS[code - 1].value: count for code, count in enumerate(counts)
+            if code and count}
+
+
+class BatchFeed:
+    """Frames of an input port's groups, checked per batch, as one port update per cycle.
+
+    :meth:`updates` takes a batch of frames in arrival order and, per frame, the position of
+    the cycle it is fed before (frame ``i`` is fed after ``fed[i]`` of the batch's cycles ran).
+    Each input group's frames are checked at once by a :class:`BatchReceiver` (the receivers'
+    checks, counter history carried from batch to batch), every frame is counted in the port
+    (:meth:`~cps_controller.canio.port.InputPort.count_checked`) and the result is, for each
+    position, the :data:`~cps_controller.canio.port.PortUpdate` that feeding the frames one by
+    one would have left in the port: the latest accepted values and times, and the groups that
+    had a frame rejected since the cycle before. Frames of other IDs are left out (the caller
+    classifies and counts them). Build it on a port that was never fed (the port's receivers'
+    counter history cannot be carried over).
+    """
+
+    def __init__(self, contract: Contract, port: InputPort) -> None:
+        self.port = port
+        self._inputs = tuple((int(contract.message(group).frame_id), group,
+                              BatchReceiver(contract, group)) for group in port.groups)
+        values, times_s, rejected = port.held()
+        self._carried: list[tuple[tuple[float, ...] | None, float | None]] = list(
+            zip(values, times_s, strict=True))
+        self._pending = [bool(flag) for flag in rejected or ()] or [False] * len(self._inputs)
+
+    def updates(self, frames: FrameArrays, standard: B, fed: I64,
+                n_cycles: int) -> list[PortUpdate]:
+        """``n_cycles + 1`` port updates: entry ``j`` before cycle ``j`` of the batch, the
+        last after its last cycle. ``standard`` marks the frames that are classic 11-bit data
+        frames (the only ones a receiver sees)."""
+        positions = np.arange(n_cycles + 1)
+        values_of: list[list[tuple[float, ...] | None]] = []
+        times_of: list[list[float | None]] = []
+        flags_of: list[B] = []
+        for slot, (frame_id, group, receiver) in enumerate(self._inputs):
+            carried_value, carried_time = self._carried[slot]
+            flags = np.zeros(n_cycles + 1, np.bool_)
+            flags[0] = self._pending[slot]
+            index = np.flatnonzero(standard & (frames.arbitration_id == frame_id))
+            if not index.size:
+                values_of.append([carried_value] * (n_cycles + 1))
+                times_of.append([carried_time] * (n_cycles + 1))
+            else:
+                t = frames.timestamp[index]
+                verdicts = receiver.check(t, frames.dlc[index], frames.length[index],
+                                          frames.word[index])
+                accepted = verdicts.codes == ACCEPTED
+                n_accepted = int(accepted.sum())
+                self.port.count_checked(group, n_accepted, count_codes(verdicts.codes)
+                                        if n_accepted < index.size else {})
+                # Index 0 is what the port held before this batch.
+                values: list[tuple[float, ...] | None] = [
+                    carried_value, *map(tuple, verdicts.values[accepted].tolist())]
+                times: list[float | None] = [carried_time, *t[accepted].tolist()]
+                picks = np.searchsorted(fed[index[accepted]], positions, "right").tolist()
+                values_of.append([values[i] for i in picks])
+                times_of.append([times[i] for i in picks])
+                flags[fed[index[~accepted]]] = True
+                self._carried[slot] = (values[-1], times[-1])
+            self._pending[slot] = bool(flags[n_cycles])
+            flags_of.append(flags)
+        # Rejections are rare: None for a position without any.
+        flag_rows: list[tuple[bool, ...] | None] = [None] * (n_cycles + 1)
+        matrix = np.stack(flags_of, axis=1)
+        for j in np.flatnonzero(matrix.any(axis=1)).tolist():
+            flag_rows[j] = tuple(matrix[j].tolist())
+        return list(zip(zip(*values_of, strict=True), zip(*times_of, strict=True), flag_rows,
+                        strict=True))

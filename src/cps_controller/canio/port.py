@@ -4,11 +4,19 @@ The shell drains the bus and calls :meth:`InputPort.feed` for every frame with i
 (log timestamp in replay, simulated time in lockstep, monotonic clock live), then
 :meth:`InputPort.snapshot` once per cycle. Nothing here raises on bad input: a bad frame is a
 counter and an ``*_e2e_error`` flag in the next snapshot. All methods are real-time safe.
+
+The batch-feed hook (the offline replay of long logs): frames checked and decoded outside the
+port, many at a time, by :class:`cps_controller.canio.batch.BatchFeed` (the receivers' checks
+over numpy arrays) enter the port through :meth:`InputPort.load` (what the port holds before
+a cycle, a :data:`PortUpdate`) and :meth:`InputPort.count_checked` (every frame counted once,
+as :meth:`InputPort.feed` would have counted it); the cycle then takes the normal
+:meth:`InputPort.snapshot`, so the ``Inputs`` are assembled by the same code either way.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 
 import can
@@ -62,6 +70,15 @@ class PortCounters:
         return result
 
 
+#: What an input port holds, per input group in the order of :attr:`InputPort.groups`:
+#: ``(values, times_s, rejected)`` - the latest accepted values (in the group's role order, DBC
+#: units; None before the first accepted frame), the time of that frame (s on the shell's clock;
+#: None before the first) and whether a frame of the group was rejected since the last
+#: snapshot (``rejected`` None: no rejection).
+PortUpdate = tuple[Sequence[tuple[float, ...] | None], Sequence[float | None],
+                   Sequence[bool] | None]
+
+
 class InputPort:
     """Classifies, checks and decodes received frames; assembles ``Inputs`` per cycle.
 
@@ -90,12 +107,14 @@ class InputPort:
                 slot = self._slot_of[group] = len(self._slot_of)
                 self._dispatch[codec.frame_id] = (receiver, slot, group)
         self._groups: tuple[str, ...] = tuple(self._slot_of)
+        if len(self._groups) != 4:  # load() and _assemble() know these four slots
+            raise ContractError(f"input port: expected 4 input groups, got {self._groups}")
         self._joystick = self._slot_of["joystick"]
         self._chamber = self._slot_of["chamber"]
         self._supply = self._slot_of["supply"]
         self._position = self._slot_of["position"]
         # Latest accepted values per slot in the group's role order (None before the first).
-        self._latest: list[tuple[float, ...] | int | None] = [None] * len(self._groups)
+        self._latest: list[tuple[float, ...] | None] = [None] * len(self._groups)
         self._time_s: list[float | None] = [None] * len(self._groups)
         self._rejected_since: list[bool] = [False] * len(self._groups)
         self._receiver_of_slot = [self._receivers[contract.message(g).frame_id]
@@ -135,8 +154,70 @@ class InputPort:
             self._rejected_since[slot] = True
         else:
             counters.accepted[group] += 1
-            self._latest[slot] = result  # type: ignore[assignment]
+            self._latest[slot] = result  # type: ignore[assignment]  # not a Rejected here
             self._time_s[slot] = time_s
+
+    @property
+    def groups(self) -> tuple[str, ...]:
+        """The input groups in slot order: the order of a :data:`PortUpdate`'s entries."""
+        return self._groups
+
+    def held(self) -> PortUpdate:
+        """What the port holds now (values, times, rejection flags), as a :data:`PortUpdate`."""
+        return tuple(self._latest), tuple(self._time_s), tuple(self._rejected_since)
+
+    def load(self, update: PortUpdate) -> None:
+        """The batch-feed hook: make the port hold ``update``, as feeding the frames checked
+        elsewhere would have left it. Counts nothing (:meth:`count_checked` does).
+
+        ``update`` gives every input group's latest accepted values and their time (None:
+        none yet); its ``rejected`` flags are added to the port's (a flag set by :meth:`feed`
+        stays set), and the next :meth:`snapshot` clears them as usual. Raises ValueError if
+        ``update`` does not have one entry per input group (a programming error, never bus
+        input; nothing changes then). Real-time safe.
+        """
+        values, times_s, rejected = update
+        try:
+            # One entry per slot (joystick, chamber, supply, position), unpacked before any
+            # is stored: cheaper than checking lengths, and all or nothing.
+            v0, v1, v2, v3 = values
+            t0, t1, t2, t3 = times_s
+        except ValueError:
+            raise ValueError(
+                f"input port: an update needs {len(self._groups)} values and times "
+                f"({', '.join(self._groups)}), got {len(values)} and {len(times_s)}") from None
+        latest = self._latest
+        latest[0], latest[1], latest[2], latest[3] = v0, v1, v2, v3
+        times = self._time_s
+        times[0], times[1], times[2], times[3] = t0, t1, t2, t3
+        if rejected is not None:
+            flags = self._rejected_since
+            for slot in range(len(flags)):
+                if rejected[slot]:
+                    flags[slot] = True
+
+    def count_checked(self, group: str, accepted: int, rejected: Mapping[str, int]) -> None:
+        """Count frames of ``group`` checked outside the port (the batch-feed hook's counters).
+
+        ``accepted`` frames passed every check; ``rejected`` maps a
+        :class:`~cps_controller.canio.contract.RejectReason` value to how many frames failed
+        that check: the counters then read as if :meth:`feed` had taken every frame. Raises
+        ValueError for an unknown group or reason or a negative count (a programming error).
+        """
+        counters = self.counters
+        if group not in self._slot_of:
+            raise ValueError(f"input port: {group!r} is not an input group "
+                             f"({', '.join(self._groups)})")
+        reasons = {reason.value for reason in RejectReason}
+        for reason, count in rejected.items():
+            if reason not in reasons or count < 0:
+                raise ValueError(f"input port: cannot count {count} frames as {reason!r} "
+                                 f"(reasons: {', '.join(sorted(reasons))})")
+        if accepted < 0:
+            raise ValueError(f"input port: cannot count {accepted} accepted frames")
+        counters.accepted[group] += accepted
+        for reason, count in rejected.items():
+            setattr(counters, reason, getattr(counters, reason) + count)
 
     def latest(self, group: str) -> dict[str, float]:
         """Values by role of the latest accepted frame of ``group`` (empty if none)."""
@@ -145,7 +226,6 @@ class InputPort:
         if latest is None or slot is None:
             return {}
         receiver = self._receiver_of_slot[slot]
-        assert isinstance(latest, tuple)
         return dict(zip(receiver.roles, latest, strict=True))
 
     def snapshot(self, cycle: int, time_s: float) -> Inputs:
@@ -178,29 +258,29 @@ class InputPort:
         if joystick is None:
             deflection, enable = 0.0, False
         else:
-            deflection = joystick[0]  # type: ignore[index]
-            enable = joystick[1] >= 0.5  # type: ignore[index]
+            deflection = joystick[0]
+            enable = joystick[1] >= 0.5
         if chamber is None:
             pa = pb = _NAN
             sa = sb = _NOT_AVAILABLE
         else:
-            pa = chamber[0] * BAR_TO_PA  # type: ignore[index]
-            pb = chamber[1] * BAR_TO_PA  # type: ignore[index]
-            sa = int(chamber[2])  # type: ignore[index]
-            sb = int(chamber[3])  # type: ignore[index]
+            pa = chamber[0] * BAR_TO_PA
+            pb = chamber[1] * BAR_TO_PA
+            sa = int(chamber[2])
+            sb = int(chamber[3])
         if supply is None:
             ps = pt = _NAN
             ss = st = _NOT_AVAILABLE
         else:
-            ps = supply[0] * BAR_TO_PA  # type: ignore[index]
-            pt = supply[1] * BAR_TO_PA  # type: ignore[index]
-            ss = int(supply[2])  # type: ignore[index]
-            st = int(supply[3])  # type: ignore[index]
+            ps = supply[0] * BAR_TO_PA
+            pt = supply[1] * BAR_TO_PA
+            ss = int(supply[2])
+            st = int(supply[3])
         if position is None:
             x_m = v_m_s = _NAN
         else:
-            x_m = position[self._position_index] * _MM_TO_M  # type: ignore[index]
-            v_m_s = position[self._velocity_index] * _MM_TO_M  # type: ignore[index]
+            x_m = position[self._position_index] * _MM_TO_M
+            v_m_s = position[self._velocity_index] * _MM_TO_M
         t_j = times[self._joystick]
         t_c = times[self._chamber]
         t_s = times[self._supply]
@@ -250,7 +330,7 @@ class OutputPort:
         self, outputs: Outputs, overruns: int, timestamp_s: float = 0.0
     ) -> can.Message:
         """State, fault flags (16 bits), load force (kN), metering xi, overruns (saturating)."""
-        state, flags = _state_and_flags(outputs)
+        state, flags = status_codes(outputs)
         return self._status.frame_of(
             timestamp_s, state, flags, outputs.load_force_n / KN_TO_N, outputs.metering, overruns
         )
@@ -265,7 +345,7 @@ class OutputPort:
             timestamp_s, outputs.current_pa_ma, outputs.current_at_ma, outputs.current_pb_ma,
             outputs.current_bt_ma, advance=False,
         )
-        state, flags = _state_and_flags(outputs)
+        state, flags = status_codes(outputs)
         status = self._status.frame_of(
             timestamp_s, state, flags, outputs.load_force_n / KN_TO_N, outputs.metering, overruns,
             advance=False,
@@ -273,9 +353,12 @@ class OutputPort:
         return len(currents.data) + len(status.data)
 
 
-def _state_and_flags(outputs: Outputs) -> tuple[float, float]:
-    # NaN (sent as the signals' defaults) for a state or flags that are not integers: the
-    # encoder must never raise.
+def status_codes(outputs: Outputs) -> tuple[float, float]:
+    """The state and the fault flags (low 16 bits) as the status frame carries them.
+
+    NaN (sent as the signals' defaults) for a state or flags that are not integers: the
+    encoder must never raise.
+    """
     try:
         return float(int(outputs.state)), float(int(outputs.fault_flags) & 0xFFFF)
     except (TypeError, ValueError, OverflowError):

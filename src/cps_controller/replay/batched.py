@@ -55,7 +55,7 @@ I64 = npt.NDArray[np.int64]
 U64 = npt.NDArray[np.uint64]
 B = npt.NDArray[np.bool_]
 
-_TUPLE, _WORD = "tuple", "word"
+_TUPLE = "tuple"
 _PORT_STATE: Final = ("_dispatch", "_latest", "_time_s", "_rejected_since", "_slot_of")
 
 
@@ -99,8 +99,6 @@ def _probe_slots(contract: Contract, port: InputPort) -> dict[str, str] | str:
                 np.array([int.from_bytes(frame.data, "little")], np.uint64))
             if tuple(checked.values[0].tolist()) != stored:
                 return f"batch decoding of {group} differs from the port's"
-        elif type(stored) is int:
-            modes[group] = _WORD
         else:
             return f"the port keeps {type(stored).__name__} for {group} (0x{frame_id:X})"
     return modes
@@ -417,10 +415,7 @@ class _Run:
                         reason = REASONS[code - 1].value
                         setattr(counters, reason, getattr(counters, reason) + count)
             # Values: index 0 is what the port held before this batch.
-            if self.modes[group] == _TUPLE:
-                rows: list[Any] = list(map(tuple, verdicts.values[accepted].tolist()))
-            else:
-                rows = verdicts.words[accepted].tolist()
+            rows: list[Any] = list(map(tuple, verdicts.values[accepted].tolist()))
             values = [carried_value, *rows]
             times = [carried_time, *t[accepted].tolist()]
             latest = np.searchsorted(fed[index[accepted]], np.arange(n_cycles), "right")
