@@ -13,7 +13,7 @@ import pytest
 from cps_controller.cli import main as cli
 from cps_controller.cli.commands import replay as replay_command
 from cps_controller.replay.sources import LogReadError, open_log
-from test_replay_offline import config, record_log, stand_in_parts
+from replay_stand_in import config, record_log, stand_in_parts
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_simulation.toml"

@@ -4,22 +4,26 @@ Generates a lockstep-style log (default 10 minutes at the configured period: cha
 position every cycle, supply and joystick every 10 ms, the controller's currents every cycle and
 status every 10 ms), then times (1) iterating it with ``can.LogReader`` (the baseline), (2) for
 BLF, reading it with the native batch reader (``fast_read_s``), and (3) a full offline replay to
-an output file the way ``cps-controller replay`` does it (the batch path for BLF, reported as
-``reader``). ``--reference`` also times the python-can path (``OfflineReplay`` over
-``LogSource``) in the same run. Prints one JSON object. Uses the real core when it is
-importable, else the tests' stand-in controller (reported as ``controller``).
+an output file the way ``cps-controller replay`` does it (the source picked by suffix, named in
+``reader``), ``--repeat`` times (median and every run, wall and process CPU time).
+``--reference`` also times the frame-by-frame source (python-can's reader) over the same log
+in the same run. Prints one JSON object. Uses the real core when it is importable, else the
+tests' stand-in controller (reported as ``controller``).
 
     .venv/bin/python tools/bench_replay.py [--minutes 10] [--suffix .blf] [--keep DIR]
-        [--reuse] [--reference]
+        [--reuse] [--reference] [--repeat N]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -27,14 +31,61 @@ import can
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from cps_controller.config import load_config  # noqa: E402
-from cps_controller.replay.batched import FastOfflineReplay, fast_path_unavailable  # noqa: E402
+from cps_controller.config import CpsConfig, load_config  # noqa: E402
 from cps_controller.replay.blf_batch import open_blf_batches  # noqa: E402
-from cps_controller.replay.build import build_parts  # noqa: E402
-from cps_controller.replay.offline import OfflineReplay  # noqa: E402
+from cps_controller.replay.blocks import CycleSource  # noqa: E402
+from cps_controller.replay.build import build_parts, open_cycle_source  # noqa: E402
+from cps_controller.replay.frame_source import MessageSource  # noqa: E402
+from cps_controller.replay.offline import OfflineReplay, ReplayParts  # noqa: E402
 from cps_controller.replay.sources import open_log  # noqa: E402
 from cps_controller.replay.writers import open_writer  # noqa: E402
-from test_replay_offline import record_log, stand_in_parts  # noqa: E402
+from replay_stand_in import record_log, stand_in_parts  # noqa: E402 - no pytest in there
+
+
+def _parts(cfg: CpsConfig) -> tuple[ReplayParts, str]:
+    try:
+        return build_parts(cfg), "core"
+    except Exception:  # the core not in this tree yet: measure the shell with the stand-in
+        return stand_in_parts(cfg), "stand_in"
+
+
+@dataclass
+class _Timed:
+    wall_s: float
+    cpu_s: float
+    span_s: float
+    cycles: int
+    reader: str
+
+
+def _time_replay(cfg: CpsConfig, out: Path,
+                 source_of: Callable[[ReplayParts], CycleSource]) -> _Timed:
+    """One replay to ``out``: wall and CPU seconds (all threads: the BLF writer's too)."""
+    parts, _controller = _parts(cfg)
+    source = source_of(parts)
+    with open_writer(out) as writer:
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        try:
+            result = OfflineReplay(parts).run(source, writer)
+        finally:
+            source.close()
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    return _Timed(wall, cpu, result.span_s, result.cycles, source.reader)
+
+
+def _frame_by_frame(log: Path) -> CycleSource:
+    frames = open_log(log)
+    return MessageSource(frames, frames)
+
+
+def _summary(prefix: str, runs: list[_Timed], frames: int) -> dict[str, object]:
+    wall = statistics.median(r.wall_s for r in runs)
+    return {f"{prefix}_s": round(wall, 3),
+            f"{prefix}_cpu_s": round(statistics.median(r.cpu_s for r in runs), 3),
+            f"{prefix}_runs_s": [round(r.wall_s, 3) for r in runs],
+            f"{prefix}_cpu_runs_s": [round(r.cpu_s, 3) for r in runs],
+            f"{prefix}_frames_per_s": round(frames / wall),
+            f"{prefix}_speed_factor": round(runs[0].span_s / wall, 1)}
 
 
 def main() -> int:
@@ -46,7 +97,8 @@ def main() -> int:
     parser.add_argument("--reuse", action="store_true",
                         help="with --keep: use the log generated there before, if any")
     parser.add_argument("--reference", action="store_true",
-                        help="also time the python-can replay path")
+                        help="also time the frame-by-frame source (python-can's reader)")
+    parser.add_argument("--repeat", type=int, default=1, help="replays per source (median)")
     args = parser.parse_args()
     cfg = load_config(args.config)
     cycles = round(args.minutes * 60.0 / cfg.cycle.period_s)
@@ -61,51 +113,29 @@ def main() -> int:
     t0 = time.perf_counter()
     frames = sum(1 for _ in can.LogReader(log))
     read_s = time.perf_counter() - t0
-    fast_read_s = None
+    report: dict[str, object] = {
+        "log": str(log), "format": args.suffix, "controller": _parts(cfg)[1],
+        "frames": frames, "generate_s": round(generate_s, 3),
+        "logreader_s": round(read_s, 3), "logreader_frames_per_s": round(frames / read_s),
+    }
     if args.suffix == ".blf":
         t0 = time.perf_counter()
         fast_frames = sum(batch.frames for batch in open_blf_batches(log))
         fast_read_s = time.perf_counter() - t0
         assert fast_frames == frames, (fast_frames, frames)
-
-    try:
-        parts = build_parts(cfg)
-        controller = "core"
-    except Exception:  # the core not in this tree yet: measure the shell with the stand-in
-        parts = stand_in_parts(cfg)
-        controller = "stand_in"
-    fast = args.suffix == ".blf" and fast_path_unavailable(parts) is None
-    with open_writer(folder / f"out{args.suffix}") as writer:
-        t0 = time.perf_counter()
-        if fast:
-            result = FastOfflineReplay(parts).run_batches(open_blf_batches(log), writer)
-        else:
-            result = OfflineReplay(parts).run(open_log(log), writer.write)
-        replay_s = time.perf_counter() - t0
-    span_s = result.span_s
-    report: dict[str, object] = {
-        "log": str(log), "format": args.suffix, "controller": controller,
-        "reader": "blf_fast" if fast else "python-can",
-        "log_span_s": round(span_s, 3), "frames": frames, "cycles": result.cycles,
-        "generate_s": round(generate_s, 3),
-        "logreader_s": round(read_s, 3), "logreader_frames_per_s": round(frames / read_s),
-    }
-    if fast_read_s is not None:
         report.update({"fast_read_s": round(fast_read_s, 3),
                        "fast_read_frames_per_s": round(frames / fast_read_s)})
-    report.update({
-        "replay_s": round(replay_s, 3), "replay_frames_per_s": round(frames / replay_s),
-        "replay_speed_factor": round(span_s / replay_s, 1),
-        "replay_over_logreader": round(replay_s / read_s, 2),
-    })
+    repeat = max(1, args.repeat)
+    runs = [_time_replay(cfg, folder / f"out{args.suffix}",
+                         lambda parts: open_cycle_source(log, parts)) for _ in range(repeat)]
+    report.update({"reader": runs[0].reader, "log_span_s": round(runs[0].span_s, 3),
+                   "cycles": runs[0].cycles})
+    report.update(_summary("replay", runs, frames))
+    report["replay_over_logreader"] = round(statistics.median(r.wall_s for r in runs) / read_s, 2)
     if args.reference:
-        parts = build_parts(cfg) if controller == "core" else stand_in_parts(cfg)
-        with open_writer(folder / f"reference{args.suffix}") as writer:
-            t0 = time.perf_counter()
-            OfflineReplay(parts).run(open_log(log), writer.write)
-            reference_s = time.perf_counter() - t0
-        report.update({"reference_replay_s": round(reference_s, 3),
-                       "reference_speed_factor": round(span_s / reference_s, 1)})
+        runs = [_time_replay(cfg, folder / f"reference{args.suffix}",
+                             lambda _parts: _frame_by_frame(log)) for _ in range(repeat)]
+        report.update(_summary("reference_replay", runs, frames))
     print(json.dumps(report))
     return 0
 

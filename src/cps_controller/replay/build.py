@@ -1,39 +1,43 @@
-"""The replay's parts from a configuration: the cycle's parts (:mod:`cps_controller.cycle.parts`)
-plus what an offline re-run adds (the contract's IDs by group, decoders for recorded outputs).
+"""The replay's parts and its frame source, from a configuration and a log path.
 
-Set-up only (raises ConfigError/ContractError/ValveMapError from the parts it builds).
+:func:`build_parts` takes the cycle's parts (:mod:`cps_controller.cycle.parts`: controller,
+ports, contract, invariant checker, periods); :func:`open_cycle_source` picks the log's reader
+by suffix, as python-can's ``LogReader`` does: a BLF log goes to the native batch reader
+(:class:`~cps_controller.replay.batch_source.BatchSource`) when the parts allow it, everything
+else to python-can's readers (:class:`~cps_controller.replay.frame_source.MessageSource`).
+
+Set-up only (raises ConfigError/ContractError/ValveMapError from the parts it builds,
+LogReadError for a log that cannot be opened).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from cps_controller.config import CpsConfig
 from cps_controller.cycle.parts import build_cycle_parts
+from cps_controller.replay.batch_source import BatchSource, batch_unavailable
+from cps_controller.replay.blf_batch import open_blf_batches
+from cps_controller.replay.blocks import CycleSource
+from cps_controller.replay.frame_source import MessageSource
 from cps_controller.replay.offline import ReplayParts
+from cps_controller.replay.sources import log_format, open_log
 
 
 def build_parts(cfg: CpsConfig) -> ReplayParts:
     """A fresh controller, input port and output port for one replay of ``cfg``."""
-    cycle = build_cycle_parts(cfg)
-    contract = cycle.contract
-    input_port = cycle.input_port
-    ids: dict[int, tuple[str, str]] = {}
-    for group in contract.groups:
-        codec = contract.message(group)
-        ids[int(codec.frame_id)] = (str(group), str(codec.name))
+    return ReplayParts.of(build_cycle_parts(cfg))
 
-    def counters() -> dict[str, int]:
-        raw = input_port.counters.as_dict()
-        return {str(k): int(v) for k, v in raw.items() if int(v) and not k.startswith("accepted")}
 
-    return ReplayParts(
-        period_s=cycle.period.s,
-        status_period_s=cycle.status_period.s,
-        controller=cycle.controller,
-        input_port=input_port,
-        output_port=cycle.output_port,
-        ids=ids,
-        receiver=contract.receiver,
-        port_counters=counters,
-        cfg=cfg,
-        contract=contract,
-    )
+def open_cycle_source(path: Path, parts: ReplayParts) -> MessageSource | BatchSource:
+    """The frame source for the log at ``path``: in batches for BLF (if ``parts`` allow),
+    frame by frame for every other format. Its ``log`` says how far reading got."""
+    if (log_format(path) == (".blf", False)
+            and batch_unavailable(parts.input_port, parts.contract) is None):
+        batches = open_blf_batches(path)
+        return BatchSource(batches, batches)
+    log = open_log(path)
+    return MessageSource(log, log)
+
+
+__all__ = ["CycleSource", "build_parts", "open_cycle_source"]

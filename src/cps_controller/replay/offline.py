@@ -1,65 +1,82 @@
-"""Offline, deterministic re-run of the control core over a recorded log.
+"""The offline replay engine: the control core re-run over a recorded log, deterministically.
 
-The log's timestamps are the clock. The cycle grid's origin is the timestamp of the first
-recorded controller output frame if the log has one (so the re-run's cycle indices, and with
-them the dither phase, line up with the recorded run), else the first frame's. Cycle ``k`` at
-``t_k = origin + k * period`` consumes every input frame stamped ``<= t_k + 1 us`` (tolerance
-for the formats' timestamp quantisation), each fed with its own log timestamp, then steps the
-core and writes ``CPS_ValveCurrents`` (every cycle) and ``CPS_Status`` stamped ``t_k``.
+:class:`OfflineReplay` is the one engine; a :class:`~cps_controller.replay.blocks.CycleSource`
+(frame by frame from any python-can reader, or in numpy batches from the native BLF reader)
+decides which cycles run and what each one sees, by the rules of
+:mod:`cps_controller.replay.blocks`. The engine runs every cycle of a block the same way,
+whatever the source:
 
-Frames are classified once by ID: the contract's input groups go to the input port; the
-controller's own output groups (found in the log) are never fed back, they are decoded for
-``--compare``; everything else is counted by kind (error, remote, FD, extended, unknown ID).
-No exception escapes a cycle: faults are flags and counters. Reading errors end the replay with
-:class:`~cps_controller.replay.sources.LogReadError` after the output so far was written.
-Every re-run cycle passes the safety invariant checker
-(:mod:`cps_controller.cycle.invariants`, built from the controller's ``cfg``); violations are
-counted in the result and, with ``strict_invariants``, raise
-:class:`~cps_controller.errors.InvariantViolation` after the run.
+1. the input-port update the source filed before the cycle goes into the port (the frames
+   fed one by one, or pre-checked values loaded through the port's batch-feed hook), and the
+   recorded status frames read there steer the status grid;
+2. ``snapshot`` -> ``controller.step``; ``CPS_Status`` goes out where the recording has one
+   (once the log has shown one), else by the grid rule of :mod:`cps_controller.cycle.schedule`;
+3. the block's outputs are encoded and written (:mod:`cps_controller.replay.outputs`, every
+   cycle's ``CPS_ValveCurrents`` and the due ``CPS_Status``, stamped ``t_k``);
+4. every cycle and every produced frame passes the safety invariant checker
+   (:mod:`cps_controller.cycle.invariants`, from the cycle parts); violations are counted in
+   the result and, with ``strict_invariants``, raise
+   :class:`~cps_controller.errors.InvariantViolation` after the run;
+5. with ``compare``, the comparator gets the recorded outputs and the re-run's cycles in file
+   order (:mod:`cps_controller.replay.compare`).
+
+Steps 1-2 run cycle by cycle; 3-5 per block, after the block's steps (the outputs are encoded
+together, which makes a replay about a quarter faster than a per-frame encode), visiting the
+cycles in the same order. No exception escapes a cycle: faults are flags and counters. A
+reading error ends the replay with :class:`~cps_controller.replay.sources.LogReadError` after
+the output of the cycles before it was written.
 """
 
 from __future__ import annotations
 
+import gc
 import time
-from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
-from typing import Any, Final
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
 
 import can
 
 from cps_controller.canio.contract import Contract
-from cps_controller.config import CpsConfig
+from cps_controller.canio.port import InputPort
+from cps_controller.core.types import Inputs, Outputs
 from cps_controller.cycle.invariants import InvariantChecker
-from cps_controller.cycle.protocols import (
-    ControllerLike,
-    InputPortLike,
-    OutputPortLike,
-    ReceiverLike,
-)
+from cps_controller.cycle.parts import CycleParts
+from cps_controller.cycle.protocols import ControllerLike, InputPortLike, OutputPortLike
 from cps_controller.cycle.schedule import status_due
 from cps_controller.errors import InvariantViolation
-from cps_controller.replay.compare import Comparator, CompareResult
+from cps_controller.replay.blocks import (
+    DEFAULT_MAX_GAP_S,
+    CycleBlock,
+    CycleSource,
+    RecordedCurrents,
+    RecordedStatus,
+    SourceContext,
+    frame_ids,
+)
+from cps_controller.replay.compare import Comparator
+from cps_controller.replay.frame_source import MessageSource
+from cps_controller.replay.outputs import (
+    CallbackSink,
+    Emitted,
+    FrameSink,
+    OutputStage,
+    output_stage,
+)
+from cps_controller.replay.result import MAX_STATE_CHANGES, OfflineResult
 
-TIMESTAMP_TOLERANCE_S: Final = 1e-6
-ORIGIN_SEARCH_FRAMES: Final = 20_000  # frames buffered while looking for a recorded output
-DEFAULT_MAX_GAP_S: Final = 60.0
-INPUT_GROUPS: Final = ("joystick", "chamber", "supply", "position")
-OUTPUT_GROUPS: Final = ("currents", "status")
-
-_INPUT, _CURRENTS, _STATUS = 0, 1, 2
+__all__ = ["DEFAULT_MAX_GAP_S", "OfflineReplay", "OfflineResult", "ReplayParts"]
 
 
 @dataclass
 class ReplayParts:
-    """Everything a replay wires together; :func:`cps_controller.replay.build.build_parts`
-    builds them from a configuration, tests may pass stand-ins.
+    """Everything a replay wires together: :meth:`of` takes them from the cycle parts
+    (:func:`cps_controller.replay.build.build_parts`); tests may pass stand-ins.
 
-    ``ids`` maps an 11-bit ID to ``(group, message name)`` for the contract's messages;
-    ``receiver(group)`` makes a fresh decoder for a group (recorded and re-run outputs).
-    ``cfg`` enables the safety invariant checker on every re-run cycle (None: no checker).
-    ``contract`` (with the contract's own ports) lets a replay take the batch path
-    (:mod:`cps_controller.replay.batched`).
+    Periods are in s. ``invariant_checker`` makes a fresh checker for a run (None: no
+    checker). The contract gives the frame IDs and the decoders of the recorded outputs; with
+    its own ports (:class:`~cps_controller.canio.port.InputPort`, ``OutputPort``) a replay can
+    read in batches and encode in batches.
     """
 
     period_s: float
@@ -67,78 +84,34 @@ class ReplayParts:
     controller: ControllerLike[Any]
     input_port: InputPortLike
     output_port: OutputPortLike
-    ids: dict[int, tuple[str, str]]
-    receiver: Callable[[str], ReceiverLike]
-    port_counters: Callable[[], dict[str, int]] = dict
-    cfg: CpsConfig | None = None
-    contract: Contract | None = None
+    contract: Contract
+    invariant_checker: Callable[[], InvariantChecker] | None = None
 
+    @classmethod
+    def of(cls, cycle: CycleParts) -> ReplayParts:
+        """The replay's parts from one configuration's cycle parts."""
+        return cls(period_s=cycle.period.s, status_period_s=cycle.status_period.s,
+                   controller=cycle.controller, input_port=cycle.input_port,
+                   output_port=cycle.output_port, contract=cycle.contract,
+                   invariant_checker=cycle.invariant_checker)
 
-@dataclass
-class OfflineResult:
-    """Facts of one offline run (the summary is built from this)."""
-
-    frames_read: int = 0
-    frames_by_kind: Counter[str] = field(default_factory=Counter)
-    contract_frames: Counter[str] = field(default_factory=Counter)
-    rejections: Counter[str] = field(default_factory=Counter)
-    cycles: int = 0
-    first_cycle: int = 0
-    origin_s: float | None = None
-    first_frame_s: float | None = None
-    last_frame_s: float | None = None
-    states_sequence: list[tuple[float, str]] = field(default_factory=list)
-    states_changes_dropped: int = 0
-    faults_seen: int = 0
-    frames_written: int = 0
-    warnings: list[str] = field(default_factory=list)
-    compare: CompareResult | None = None
-    wall_time_s: float = 0.0
-    invariant_violations: int = 0
-    invariant_examples: list[dict[str, object]] = field(default_factory=list)
-
-    @property
-    def span_s(self) -> float:
-        if self.first_frame_s is None or self.last_frame_s is None:
-            return 0.0
-        return max(0.0, self.last_frame_s - self.first_frame_s)
-
-
-MAX_STATE_CHANGES: Final = 1000  # the summary lists this many, then counts
-
-
-def frame_kind(msg: can.Message) -> str:
-    """The kind of a frame for counting: error, remote, fd, extended or standard."""
-    if msg.is_error_frame:
-        return "error"
-    if msg.is_remote_frame:
-        return "remote"
-    if msg.is_fd:
-        return "fd"
-    if msg.is_extended_id:
-        return "extended"
-    return "standard"
-
-
-def _as_int(value: Any) -> int:
-    raw = getattr(value, "value", value)  # cantools NamedSignalValue
-    try:
-        return int(raw)
-    except (TypeError, ValueError, OverflowError):
-        return -1
-
-
-def _currents_of(values: dict[str, float]) -> tuple[float, float, float, float]:
-    nan = float("nan")
-    return (values.get("current_pa", nan), values.get("current_at", nan),
-            values.get("current_pb", nan), values.get("current_bt", nan))
+    def port_counters(self) -> dict[str, int]:
+        """The input port's non-zero rejection counters (none for a stand-in port)."""
+        port = self.input_port
+        if not isinstance(port, InputPort):
+            return {}
+        return {str(k): int(v) for k, v in port.counters.as_dict().items()
+                if int(v) and not k.startswith("accepted")}
 
 
 class OfflineReplay:
-    """Runs the core over a frame stream; ``run(frames, write)`` -> :class:`OfflineResult`.
+    """Runs the core over a log; ``run(source, out)`` -> :class:`OfflineResult`.
 
-    ``write`` receives every output frame in order; ``progress(time_s)`` is called every few
-    thousand cycles with the log time reached; ``clock`` measures wall time (injectable).
+    ``source`` is a :class:`~cps_controller.replay.blocks.CycleSource` or any iterable of
+    ``can.Message`` (read frame by frame); ``out`` a frame sink (``write`` and
+    ``write_batch``, e.g. a :class:`~cps_controller.replay.writers.FrameWriter`) or a callable
+    taking every output frame in order. ``progress(time_s)`` is called after each block with
+    the log time reached; ``clock`` measures wall time (injectable).
     """
 
     def __init__(self, parts: ReplayParts, *, compare: bool = False,
@@ -148,250 +121,209 @@ class OfflineReplay:
                  strict_invariants: bool = False) -> None:
         self.parts = parts
         self.strict_invariants = strict_invariants
-        cfg = parts.cfg
-        self.checker: InvariantChecker | None = None
-        if cfg is not None:
-            outputs = {frame_id: group for frame_id, (group, _name) in parts.ids.items()
-                       if group in OUTPUT_GROUPS}
-            status_ids = [i for i, g in outputs.items() if g == "status"]
-            self.checker = InvariantChecker(cfg, outputs, status_ids[0] if status_ids else None)
+        factory = parts.invariant_checker
+        self.checker: InvariantChecker | None = None if factory is None else factory()
         self.compare = compare
         self.max_gap_s = max_gap_s
-        self._progress = progress
+        self.progress = progress
         self._clock = clock
-        self._code: dict[int, int] = {}
-        for frame_id, (group, _name) in parts.ids.items():
-            # Every input group goes to the port, the position too (Inputs carries it), as
-            # live; the fast path (fast.py) feeds the same groups.
-            if group in INPUT_GROUPS:
-                self._code[frame_id] = _INPUT
-            elif group == "currents":
-                self._code[frame_id] = _CURRENTS
-            elif group == "status":
-                self._code[frame_id] = _STATUS
+        self.comparator: Comparator | None = None
+        self.result = OfflineResult()
 
-    # --- origin -----------------------------------------------------------------------------
-
-    def _find_origin(self, frames: Iterator[can.Message],
-                     result: OfflineResult) -> tuple[list[can.Message], float | None]:
-        """Buffer frames until the first recorded output frame (or the search limit)."""
-        buffered: list[can.Message] = []
-        code = self._code
-        for msg in frames:
-            buffered.append(msg)
-            if (not msg.is_error_frame and not msg.is_remote_frame and not msg.is_fd
-                    and not msg.is_extended_id
-                    and code.get(msg.arbitration_id, _INPUT) in (_CURRENTS, _STATUS)):
-                return buffered, float(msg.timestamp)
-            if len(buffered) >= ORIGIN_SEARCH_FRAMES:
-                break
-        if buffered:
-            result.warnings.append(
-                "no recorded controller output in the first "
-                f"{len(buffered)} frames: the cycle grid starts at the first frame")
-            return buffered, float(buffered[0].timestamp)
-        return buffered, None
-
-    # --- run --------------------------------------------------------------------------------
-
-    def run(self, frames: Iterable[can.Message],
-            write: Callable[[can.Message], None]) -> OfflineResult:
-        """Replay ``frames``; on a reading error the partial result is in ``self.result``."""
-        return self._execute(lambda result: self._run(iter(frames), write, result))
-
-    def _execute(self, body: Callable[[OfflineResult], None]) -> OfflineResult:
-        """Run ``body`` on a fresh result; counters, comparison, wall time and invariant
-        violations are filled in also when ``body`` raises (a reading error)."""
+    def run(self, source: CycleSource | Iterable[can.Message],
+            out: FrameSink | Callable[[can.Message], None]) -> OfflineResult:
+        """Replay ``source``; on a reading error the partial result is in ``self.result``."""
+        cycles = source if isinstance(source, CycleSource) else MessageSource(source)
+        sink = CallbackSink(out) if callable(out) else out
+        parts = self.parts
+        self.comparator = Comparator() if self.compare else None
+        self.result = result = OfflineResult()
+        context = SourceContext(parts.period_s, self.max_gap_s, self.compare, parts.contract,
+                                parts.input_port, frame_ids(parts.contract))
+        run = _Run(self, output_stage(parts.output_port, parts.contract, sink, self.compare),
+                   result)
+        # The cycle loop allocates a few objects per cycle; with the set-up's objects (DBC,
+        # config, modules) in the heap, the collector's full passes would cost a third of the
+        # run. Reference counting frees almost everything; a young pass follows every block.
+        collecting = gc.isenabled()
+        gc.disable()
         start_wall = self._clock()
-        result = OfflineResult()
-        self.result = result
         try:
-            body(result)
+            for block in cycles.blocks(context, result):
+                run.block(block)
+                del block  # its objects are garbage now: the young pass need not visit them
+                gc.collect(1)
         finally:
-            result.rejections.update(self.parts.port_counters())
-            if self._comparator is not None:
-                result.compare = self._comparator.result()
-            result.wall_time_s = self._clock() - start_wall
-            checker = self.checker
-            if checker is not None and checker.violation_count:
-                result.invariant_violations = checker.violation_count
-                result.invariant_examples = list(checker.examples)
-                result.warnings.append(
-                    f"{checker.violation_count} safety invariant violations "
-                    f"({', '.join(sorted(checker.by_rule))}); first: {checker.examples[0]}")
+            if collecting:
+                gc.enable()
+            # Also when a read fails midway: the summary tells what was done.
+            self._finish(run, start_wall)
         if self.strict_invariants and result.invariant_violations:
             raise InvariantViolation(
                 f"replay: {result.invariant_violations} safety invariant violations; "
                 f"first: {result.invariant_examples[0]}")
         return result
 
-    _comparator: Comparator | None = None
-
-    def _run(self, frames: Iterator[can.Message], write: Callable[[can.Message], None],
-             result: OfflineResult) -> None:
-        parts = self.parts
-        comparator = Comparator() if self.compare else None
-        self._comparator = comparator
-        buffered, origin = self._find_origin(frames, result)
-        if origin is None:
-            return
-        result.origin_s = origin
-        period_s = parts.period_s
-        period_ns = round(period_s * 1e9)
-        status_period_ns = round(parts.status_period_s * 1e9)
-        tolerance = TIMESTAMP_TOLERANCE_S
-        controller = parts.controller
-        port = parts.input_port
-        out_port = parts.output_port
-        feed = port.feed
-        snapshot = port.snapshot
-        step = controller.step
-        code_of = self._code.get
-        ids = parts.ids
-        kinds = result.frames_by_kind
-        contract_frames = result.contract_frames
-        rejections = result.rejections
-        rec_currents = parts.receiver("currents")
-        rec_status = parts.receiver("status")
-        own_currents = parts.receiver("currents") if comparator else None
-        state = controller.initial_state()
-        last_state: Any = None
-        faults_seen = 0
-        states = result.states_sequence
-        k = 0
-        t_k = origin
-        deadline = t_k + tolerance
-        overruns = 0
-        recorded_status_seen = False
-        recorded_status_cycles: set[int] = set()
-        progress = self._progress
-        first_frame_s: float | None = None
-        last_frame_s = origin
-        n_read = 0
+    def _finish(self, run: _Run, start_wall: float) -> None:
+        """Counters, comparison, wall time and invariant violations into the result."""
+        result = self.result
+        result.cycles = run.cycles_run
+        result.faults_seen = run.faults_seen
+        result.rejections.update(self.parts.port_counters())
+        if self.comparator is not None:
+            result.compare = self.comparator.result()
+        result.wall_time_s = self._clock() - start_wall
         checker = self.checker
+        if checker is not None and checker.violation_count:
+            result.invariant_violations = checker.violation_count
+            result.invariant_examples = list(checker.examples)
+            result.warnings.append(
+                f"{checker.violation_count} safety invariant violations "
+                f"({', '.join(sorted(checker.by_rule))}); first: {checker.examples[0]}")
 
-        def run_cycle() -> None:
-            nonlocal state, last_state, faults_seen
+
+class _Run:
+    """One replay's state across blocks: the controller's, the status grid's, the counts."""
+
+    def __init__(self, engine: OfflineReplay, stage: OutputStage,
+                 result: OfflineResult) -> None:
+        parts = engine.parts
+        self.engine = engine
+        self.stage = stage
+        self.result = result
+        self.snapshot = parts.input_port.snapshot
+        self.step = parts.controller.step
+        self.state = parts.controller.initial_state()
+        self.last_state: Any = None
+        self.period_ns = round(parts.period_s * 1e9)
+        self.status_period_ns = round(parts.status_period_s * 1e9)
+        self.status_seen = False  # the log has shown a recorded status frame
+        self.status_cycles: set[int] = set()  # recorded status cycles not yet run
+        self.overruns = 0  # the latest recorded overrun count
+        self.faults_seen = 0
+        self.cycles_run = 0
+
+    def block(self, block: CycleBlock) -> None:
+        """Run one block: its cycles' steps, then their frames, checks and comparison."""
+        inputs, outputs, sends, overruns = self._steps(block)
+        emitted = self.stage.emit(block.t_ks, outputs, sends, overruns)
+        self.cycles_run += len(block.ks)
+        self._check(block, inputs, outputs, sends, emitted)
+        self._compare(block, outputs, emitted)
+        progress = self.engine.progress
+        if progress is not None and block.t_ks:
+            progress(block.t_ks[-1] - (self.result.origin_s or 0.0))
+
+    # One function: the per-cycle loop keeps its state in locals (an extra call per cycle
+    # costs about a tenth of a microsecond, a few per cent of a pure-Python replay).
+    def _steps(self, block: CycleBlock) -> tuple[list[Inputs], list[Outputs], list[bool],
+                                                 list[int]]:
+        """Steps 1-2 of every cycle: port update, recorded status, snapshot, core step,
+        status decision. Returns the inputs, outputs, status decisions and, per status frame,
+        the overrun count it carries."""
+        apply, snapshot, step = block.apply, self.snapshot, self.step
+        state, last_state, faults = self.state, self.last_state, self.faults_seen
+        seen, status_cycles, overruns = self.status_seen, self.status_cycles, self.overruns
+        period_ns, status_period_ns = self.period_ns, self.status_period_ns
+        result = self.result
+        states = result.states_sequence
+        origin = result.origin_s or 0.0
+        inputs_list: list[Inputs] = []
+        outputs_list: list[Outputs] = []
+        sends: list[bool] = []
+        status_overruns: list[int] = []
+        for k, t_k, update, statuses in zip(block.ks, block.t_ks, block.inputs, block.statuses,
+                                            strict=False):
+            if update is not None:
+                apply(update)
+            if statuses is not None:
+                seen = True  # from here on the re-run follows the recording's status grid
+                overruns = _follow(statuses, status_cycles)
             inputs = snapshot(k, t_k)
-            step_result = step(state, inputs)
-            state = step_result.state
-            outputs = step_result.outputs
-            frame = out_port.currents_frame(outputs, t_k)
-            write(frame)
-            if checker is not None:
-                checker.check(k, inputs, outputs)
-                checker.check_frame(k, frame)
-            if recorded_status_seen:
-                # Follow the recording's status grid, whatever rule produced it.
-                send_status = k in recorded_status_cycles
-                recorded_status_cycles.discard(k)
+            stepped = step(state, inputs)
+            state = stepped.state
+            outputs = stepped.outputs
+            inputs_list.append(inputs)
+            outputs_list.append(outputs)
+            if seen:
+                send = k in status_cycles
+                if send:
+                    status_cycles.discard(k)
             else:
-                send_status = status_due(k, period_ns, status_period_ns)
-            if send_status:
-                status = out_port.status_frame(outputs, overruns, t_k)
-                write(status)
-                if checker is not None:
-                    checker.check_frame(k, status)
-            faults_seen |= outputs.fault_flags
+                send = status_due(k, period_ns, status_period_ns)
+            sends.append(send)
+            if send:
+                status_overruns.append(overruns)
+            faults |= outputs.fault_flags
             if outputs.state != last_state:
                 last_state = outputs.state
                 if len(states) < MAX_STATE_CHANGES:
                     states.append((round(t_k - origin, 9), _state_label(outputs.state)))
                 else:
                     result.states_changes_dropped += 1
-            if comparator is not None and own_currents is not None:
-                decoded = own_currents.accept(frame, t_k)
-                values = getattr(decoded, "values", None)
-                comparator.rerun(k, t_k, _currents_of(values) if values is not None else None,
-                                 int(outputs.state), int(outputs.fault_flags) & 0xFFFF)
+        # The last position: what was read after the block's last cycle.
+        n = len(block.ks)
+        if block.inputs[n] is not None:
+            apply(block.inputs[n])
+        if block.statuses[n] is not None:
+            seen = True
+            overruns = _follow(block.statuses[n], status_cycles)  # type: ignore[arg-type]
+        self.state, self.last_state, self.faults_seen = state, last_state, faults
+        self.status_seen, self.overruns = seen, overruns
+        return inputs_list, outputs_list, sends, status_overruns
 
-        def chain() -> Iterator[can.Message]:
-            yield from buffered
-            yield from frames
+    def _check(self, block: CycleBlock, inputs: list[Inputs], outputs: list[Outputs],
+               sends: list[bool], emitted: Emitted) -> None:
+        """Step 4: every cycle, then its frames, through the invariant checker."""
+        checker = self.engine.checker
+        if checker is None:
+            return
+        check, check_frame = checker.check, checker.check_frame
+        currents_frame, status_frame = emitted.currents_frame, emitted.status_frame
+        resyncs = block.resyncs
+        status_index = 0
+        for j, k in enumerate(block.ks):
+            if resyncs and j in resyncs:
+                checker.resync()
+            check(k, inputs[j], outputs[j])
+            check_frame(k, currents_frame(j))
+            if sends[j]:
+                check_frame(k, status_frame(status_index))
+                status_index += 1
+        if len(block.ks) in resyncs:
+            checker.resync()
 
-        cycles_run = 0
-        try:
-            for msg in chain():
-                n_read += 1
-                t = float(msg.timestamp)
-                if first_frame_s is None:
-                    first_frame_s = t
-                if t > last_frame_s:
-                    last_frame_s = t
-                # Run every cycle that is due before this frame.
-                if t > deadline:
-                    if t - t_k > self.max_gap_s:
-                        run_cycle()
-                        cycles_run += 1
-                        skip_to = int((t - origin) / period_s)
-                        result.warnings.append(
-                            f"gap of {t - t_k:.3f} s before frame {n_read - 1}: skipped "
-                            f"{skip_to - k - 1} cycles")
-                        k = skip_to
-                        t_k = origin + k * period_s
-                        if checker is not None:
-                            checker.resync()
-                        deadline = t_k + tolerance
-                    while t > deadline:
-                        run_cycle()
-                        cycles_run += 1
-                        k += 1
-                        t_k = origin + k * period_s
-                        deadline = t_k + tolerance
-                        if progress is not None and not cycles_run & 0xFFF:
-                            progress(t_k - origin)
-                if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
-                    kinds[frame_kind(msg)] += 1
-                    continue
-                kinds["standard"] += 1
-                frame_id = msg.arbitration_id
-                code = code_of(frame_id)
-                if code is None:
-                    rejections["unknown_id"] += 1
-                    continue
-                contract_frames[ids[frame_id][1]] += 1
-                if code == _INPUT:
-                    feed(msg, t)
-                    continue
-                # The controller's own outputs: never inputs; decoded for --compare.
-                if code == _CURRENTS:
-                    if comparator is None:
-                        continue
-                    accepted = rec_currents.accept(msg, t)
-                    values = getattr(accepted, "values", None)
-                    if values is None:
-                        rejections["recorded_currents_" + str(accepted.reason)] += 1
-                    else:
-                        comparator.recorded_currents(round((t - origin) / period_s),
-                                                     _currents_of(values))
-                else:
-                    accepted = rec_status.accept(msg, t)
-                    values = getattr(accepted, "values", None)
-                    if values is None:
-                        rejections["recorded_status_" + str(accepted.reason)] += 1
-                    else:
-                        recorded_status_seen = True
-                        status_cycle = round((t - origin) / period_s)
-                        if status_cycle >= k:
-                            recorded_status_cycles.add(status_cycle)
-                        overruns = max(0, _as_int(values.get("overruns", 0)))
-                        if comparator is not None:
-                            comparator.recorded_status(status_cycle,
-                                                       _as_int(values.get("state", -1)),
-                                                       _as_int(values.get("fault_flags", 0)))
-            # The last cycle that any frame belongs to.
-            while t_k <= last_frame_s + tolerance:
-                run_cycle()
-                cycles_run += 1
-                k += 1
-                t_k = origin + k * period_s
-        finally:
-            # Also when a read fails midway: the summary tells what was done.
-            result.frames_read = n_read
-            result.cycles = cycles_run
-            result.first_frame_s = first_frame_s
-            result.last_frame_s = last_frame_s
-            result.faults_seen = faults_seen
+    def _compare(self, block: CycleBlock, outputs: list[Outputs], emitted: Emitted) -> None:
+        """Step 5: the recorded outputs and the re-run's cycles in file order."""
+        comparator = self.engine.comparator
+        if comparator is None:
+            return
+        rerun = comparator.rerun
+        for k, t_k, recorded, out, currents in zip(block.ks, block.t_ks, block.recorded,
+                                                   outputs, emitted.rerun_currents(),
+                                                   strict=False):
+            if recorded is not None:
+                _to_comparator(comparator, recorded)
+            rerun(k, t_k, currents, int(out.state), int(out.fault_flags) & 0xFFFF)
+        _to_comparator(comparator, block.recorded[len(block.ks)] or ())
+
+
+def _follow(statuses: list[RecordedStatus], status_cycles: set[int]) -> int:
+    """Recorded status frames read before a cycle: the cycles not yet run join the re-run's
+    status grid; returns the overrun count of the last one."""
+    for event in statuses:
+        if event.fresh:
+            status_cycles.add(event.cycle)
+    return statuses[-1].overruns
+
+
+def _to_comparator(comparator: Comparator,
+                   recorded: Iterable[RecordedCurrents | RecordedStatus]) -> None:
+    for event in recorded:
+        if isinstance(event, RecordedStatus):
+            comparator.recorded_status(event.cycle, event.state, event.fault_flags)
+        else:
+            comparator.recorded_currents(event.cycle, event.currents_ma)
 
 
 def _state_label(state: Any) -> str:

@@ -1,6 +1,6 @@
 """The replay summary: one JSON document (``--summary S.json``) and a compact printed form.
 
-Fields: log, reader (``blf_fast`` or ``python-can``), frames_read, frames_by_kind,
+Fields: log, reader (``blf-batch`` or ``python-can``), frames_read, frames_by_kind,
 contract_frames, rejections (by kind), cycles, span_s, states_sequence ([log time since origin
 s, state]), faults_seen, wall_time_s, speed_factor (log span / wall time), truncated, warnings,
 error (when the input failed midway), and for ``--compare`` the comparison (first_divergence_s,
@@ -21,8 +21,9 @@ from cps_controller.replay.offline import OfflineResult
 def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
                   truncated: bool, warnings: list[str], error: str | None,
                   reader: str = "python-can") -> dict[str, Any]:
-    """The summary document of one replay (JSON-ready); ``reader`` names the log reader
-    (``blf_fast``: the native BLF reader and batch replay; ``python-can``: can.LogReader)."""
+    """The summary document of one replay (JSON-ready); ``reader`` names the frame source
+    (``blf-batch``: the native BLF reader in batches; ``python-can``: its readers, frame by
+    frame)."""
     speed = result.span_s / result.wall_time_s if result.wall_time_s > 0 else None
     summary: dict[str, Any] = {
         "log": str(log),

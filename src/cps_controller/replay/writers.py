@@ -5,7 +5,7 @@ naming the file (unknown suffix, missing extra, unwritable folder), and that is 
 whatever was produced before an input failure is on disk. ``.blf`` is written by
 :class:`BlfBatchWriter` (the same bytes python-can's BLFWriter writes for classic frames, built
 with numpy a batch at a time); :meth:`FrameWriter.write_batch` takes frames as arrays, which the
-fast replay produces. Not real-time safe (file I/O).
+replay's batch output stage produces. Not real-time safe (file I/O).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import datetime
 import struct
 import zlib
 from collections import deque
+from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
@@ -259,12 +260,9 @@ class FrameWriter:
         if self._batch is not None:
             self._batch.write_batch(timestamps_s, arbitration_ids, lengths, words, extended)
         else:
-            for t, frame_id, length, word, ext in zip(
-                    timestamps_s.tolist(), arbitration_ids.tolist(), lengths.tolist(),
-                    words.tolist(), extended.tolist(), strict=True):
-                self._writer.on_message_received(Frame(
-                    t, frame_id, ext, False, False, None, length,
-                    word.to_bytes(8, "little")[:length]))
+            for frame in frames_of_arrays(timestamps_s, arbitration_ids, lengths, words,
+                                          extended):
+                self._writer.on_message_received(frame)
         self.frames_written += int(timestamps_s.shape[0])
 
     def close(self) -> None:
@@ -283,6 +281,17 @@ class FrameWriter:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+def frames_of_arrays(timestamps_s: F64, arbitration_ids: I64, lengths: I64, words: U64,
+                     extended: B) -> Iterator[Frame]:
+    """Classic frames given as arrays (payload: ``lengths`` bytes of ``words``, little-endian)
+    as :class:`~cps_controller.canio.frame.Frame` objects, in order."""
+    for t, frame_id, length, word, ext in zip(
+            timestamps_s.tolist(), arbitration_ids.tolist(), lengths.tolist(), words.tolist(),
+            extended.tolist(), strict=True):
+        yield Frame(t, frame_id, ext, False, False, None, length,
+                    word.to_bytes(8, "little")[:length])
 
 
 def _open_mf4(path: Path) -> Any:

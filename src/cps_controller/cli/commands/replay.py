@@ -5,8 +5,10 @@ Offline (default): ``replay LOG --config FILE [--set k=v ...] [--output OUT] [--
 [--filter IDS]``. Exit status: 0 done (and identical with ``--compare``), 1 ``--compare`` found a
 difference or the re-run violated a safety invariant (see invariants.py; the summary names the
 rule), 2 bad input (config, unreadable log: after writing what was produced so far).
-A BLF log is read by the native batch reader and replayed in batches (replay/fast.py, same
-result); other formats by python-can. The summary's ``reader`` says which.
+The log's reader is picked by suffix (:func:`cps_controller.replay.build.open_cycle_source`):
+BLF by the native batch reader, other formats by python-can; the one replay engine runs either
+with the same result. The summary's ``reader`` names the source (``blf-batch``,
+``python-can``).
 """
 
 from __future__ import annotations
@@ -19,12 +21,11 @@ from pathlib import Path
 from cps_controller.cli.progress import ProgressBar
 from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
-from cps_controller.replay.batched import DISCARD, FastOfflineReplay, fast_path_unavailable
-from cps_controller.replay.blf_batch import BlfBatchSource, open_blf_batches
-from cps_controller.replay.build import build_parts
+from cps_controller.replay.build import build_parts, open_cycle_source
 from cps_controller.replay.offline import DEFAULT_MAX_GAP_S, OfflineReplay, OfflineResult
+from cps_controller.replay.outputs import DISCARD
 from cps_controller.replay.playback import Player, parse_filter
-from cps_controller.replay.sources import LogReadError, LogSource, log_format, open_log
+from cps_controller.replay.sources import LogReadError, LogSource, open_log
 from cps_controller.replay.summary import build_summary, compact_text, write_summary
 from cps_controller.replay.writers import open_writer
 
@@ -62,22 +63,16 @@ def run_replay(args: argparse.Namespace) -> int:
         raise ConfigError("replay: --config FILE is needed for an offline re-run")
     cfg = load_config(args.config, args.overrides)
     parts = build_parts(cfg)
-    # BLF in: the native batch reader and the batch replay, whenever the parts allow it.
-    fast = log_format(args.log) == (".blf", False) and fast_path_unavailable(parts) is None
-    source: LogSource | BlfBatchSource = open_blf_batches(args.log) if fast else open_log(args.log)
+    source = open_cycle_source(args.log, parts)
+    log = source.log
+    assert log is not None  # open_cycle_source always reads from a file
     progress = ProgressBar(1.0, f"replay {args.log.name}")
-    options = {"compare": args.compare, "max_gap_s": args.max_gap_s,
-               "progress": lambda _t: progress.update(source.fraction_read())}
-    replay = FastOfflineReplay(parts, **options) if fast else OfflineReplay(parts, **options)
+    replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
+                           progress=lambda _t: progress.update(log.fraction_read()))
     error: LogReadError | None = None
     writer = open_writer(args.output) if args.output is not None else None
     try:
-        if isinstance(replay, FastOfflineReplay):
-            assert isinstance(source, BlfBatchSource)
-            replay.run_batches(source, writer if writer is not None else DISCARD)
-        else:
-            assert isinstance(source, LogSource)
-            replay.run(source, writer.write if writer is not None else _discard)
+        replay.run(source, writer if writer is not None else DISCARD)
     except LogReadError as err:
         error = err
     finally:
@@ -88,9 +83,9 @@ def run_replay(args: argparse.Namespace) -> int:
     result: OfflineResult = replay.result
     if writer is not None:
         result.frames_written = writer.frames_written
-    summary = build_summary(args.log, result, output=args.output, truncated=source.truncated,
-                            warnings=source.warnings, error=None if error is None else str(error),
-                            reader="blf_fast" if fast else "python-can")
+    summary = build_summary(args.log, result, output=args.output, truncated=log.truncated,
+                            warnings=log.warnings, error=None if error is None else str(error),
+                            reader=source.reader)
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(compact_text(summary))
@@ -111,10 +106,6 @@ def run_replay(args: argparse.Namespace) -> int:
               file=sys.stderr)
         status = EXIT_DIFFERENT
     return status
-
-
-def _discard(_msg: object) -> None:
-    return None
 
 
 def _run_realtime(args: argparse.Namespace) -> int:

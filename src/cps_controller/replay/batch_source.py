@@ -1,0 +1,325 @@
+"""The batched cycle source: frames of the native BLF reader as numpy batches.
+
+:class:`BatchSource` applies the rules of :mod:`cps_controller.replay.blocks` to a whole
+:class:`~cps_controller.replay.blf_objects.FrameBatch` at once and hands the engine one block
+per batch:
+
+* Frames are classified by kind and ID with array operations (counted as the per-frame
+  source counts them).
+* The cycle each frame is seen by follows the per-frame walk exactly (a cycle is closed while
+  a frame is stamped after its deadline; long gaps are skipped the same way), computed for the
+  batch from the running maximum of the timestamps (:meth:`_Grid.assign`).
+* The input groups' frames are checked per group at once by
+  :class:`~cps_controller.canio.batch.BatchFeed` (the receivers' checks, counted in the port),
+  which gives the port update of every position: the engine loads it into the engine's own
+  :class:`~cps_controller.canio.port.InputPort` and takes its normal ``snapshot``.
+* Recorded controller outputs are checked and decoded by
+  :class:`~cps_controller.canio.batch.BatchReceiver` and filed at their positions in file order.
+
+:func:`batch_unavailable` says why a replay cannot take this source (a stand-in input port,
+a DBC the batch codecs do not fit); the caller then reads the log frame by frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from itertools import chain
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cps_controller.canio.batch import (
+    ACCEPTED,
+    BatchFeed,
+    BatchReceiver,
+    batch_unsupported,
+    count_codes,
+)
+from cps_controller.canio.port import InputPort, PortUpdate
+from cps_controller.replay import blocks as rules
+from cps_controller.replay.blf_batch import BlfBatchSource
+from cps_controller.replay.blf_objects import KIND_NAMES, STANDARD, FrameBatch
+from cps_controller.replay.blocks import CycleBlock, Recorded, RecordedCurrents, RecordedStatus
+from cps_controller.replay.result import OfflineResult
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+B = npt.NDArray[np.bool_]
+
+
+def batch_unavailable(input_port: object, contract: Any) -> str | None:
+    """Why a replay with this input port and contract cannot read in batches (None: it can)."""
+    if contract is None:
+        return "no contract"
+    if type(input_port) is not InputPort:
+        return "the input port is not the contract's InputPort"
+    return batch_unsupported(contract)
+
+
+class BatchSource(rules.CycleSource):
+    """Blocks of cycles from :class:`FrameBatch` objects (one block per batch).
+
+    ``log`` is the :class:`~cps_controller.replay.blf_batch.BlfBatchSource` the batches come
+    from when there is one (closed by :meth:`close`).
+    """
+
+    reader = "blf-batch"
+
+    def __init__(self, batches: Iterable[FrameBatch], log: BlfBatchSource | None = None) -> None:
+        self._batches = batches
+        self.log = log
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
+
+    def blocks(self, context: rules.SourceContext,
+               result: OfflineResult) -> Iterator[CycleBlock]:
+        reason = batch_unavailable(context.port, context.contract)
+        if reason is not None:
+            raise ValueError(f"batch replay: {reason}")
+        batches = iter(self._batches)
+        output_ids = np.array([frame_id for frame_id, (group, _name) in context.ids.items()
+                               if group in ("currents", "status")], np.int64)
+        buffered, origin = _find_origin(batches, output_ids, result)
+        if origin is None:
+            return
+        result.origin_s = origin
+        walk = _Walk(context, result, origin)
+        for batch in chain(buffered, batches):
+            if batch.frames:
+                yield walk.block(batch)
+        yield walk.last_block()
+
+
+def _find_origin(batches: Iterator[FrameBatch], output_ids: I64,
+                 result: OfflineResult) -> tuple[list[FrameBatch], float | None]:
+    """Buffer batches until the first recorded output frame (or the search limit)."""
+    buffered: list[FrameBatch] = []
+    seen = 0
+    for batch in batches:
+        buffered.append(batch)
+        head = slice(0, rules.ORIGIN_SEARCH_FRAMES - seen)
+        hits = np.flatnonzero((batch.kind[head] == STANDARD)
+                              & np.isin(batch.arbitration_id[head], output_ids))
+        if hits.size:
+            return buffered, float(batch.timestamp[hits[0]])
+        seen += batch.frames
+        if seen >= rules.ORIGIN_SEARCH_FRAMES:
+            break
+    first = next((b for b in buffered if b.frames), None)
+    if first is None:
+        return buffered, None
+    result.warnings.append(rules.no_gap_warning(min(seen, rules.ORIGIN_SEARCH_FRAMES)))
+    return buffered, float(first.timestamp[0])
+
+
+class _Grid:
+    """The cycle grid's position over batches (the per-frame walk's rule, vectorised)."""
+
+    def __init__(self, origin: float, period_s: float, max_gap_s: float,
+                 warnings: list[str]) -> None:
+        self.origin = origin
+        self.period_s = period_s
+        self.max_gap_s = max_gap_s
+        self.warnings = warnings
+        self.k = 0  # the next cycle to close
+
+    def t_of(self, k: Any) -> Any:
+        return self.origin + k * self.period_s
+
+    def k_required(self, t: F64) -> I64:
+        """Smallest cycle whose deadline (t_k + tolerance, computed as the walk computes it)
+        is not before ``t``."""
+        tol = rules.TIMESTAMP_TOLERANCE_S
+        k = np.ceil((t - tol - self.origin) / self.period_s).astype(np.int64)
+        for _ in range(4):
+            low = (self.t_of(k) + tol) < t
+            if not low.any():
+                break
+            k[low] += 1
+        for _ in range(4):
+            high = (self.t_of(k - 1) + tol) >= t
+            if not high.any():
+                break
+            k[high] -= 1
+        return k
+
+    def assign(self, t: F64, first_index: int) -> tuple[list[int], I64, I64, frozenset[int]]:
+        """Cycles closed over a batch: (cycle ks, position of each frame, the next cycle at
+        each frame, resync positions). Frame ``i`` is filed at position ``fed[i]``."""
+        n = t.shape[0]
+        fed = np.empty(n, np.int64)
+        k_next = np.empty(n, np.int64)
+        segments: list[I64] = []
+        resyncs: list[int] = []
+        base = 0
+        start = 0
+        tol = rules.TIMESTAMP_TOLERANCE_S
+        while start < n:
+            part = t[start:]
+            k_after = np.maximum.accumulate(np.maximum(self.k_required(part), self.k))
+            k_before = np.empty_like(k_after)
+            k_before[0] = self.k
+            k_before[1:] = k_after[:-1]
+            t_before = self.t_of(k_before)
+            gaps = (part > t_before + tol) & (part - t_before > self.max_gap_s)
+            g = int(np.argmax(gaps)) if bool(gaps.any()) else part.shape[0]
+            if g:
+                fed[start:start + g] = base + (k_after[:g] - self.k)
+                k_next[start:start + g] = k_after[:g]
+                k_end = int(k_after[g - 1])
+                segments.append(np.arange(self.k, k_end, dtype=np.int64))
+                base += k_end - self.k
+                self.k = k_end
+            if g == part.shape[0]:
+                break
+            # A gap: the walk closes the current cycle, then jumps to the frame's cycle.
+            t_gap = float(part[g])
+            t_k = self.t_of(self.k)
+            segments.append(np.array([self.k], np.int64))
+            base += 1
+            skip_to = int((t_gap - self.origin) / self.period_s)
+            self.warnings.append(rules.gap_warning(t_gap - t_k, first_index + start + g,
+                                             skip_to - self.k - 1))
+            self.k = skip_to
+            resyncs.append(base)
+            k_end = max(self.k, int(self.k_required(np.array([t_gap]))[0]))
+            segments.append(np.arange(self.k, k_end, dtype=np.int64))
+            base += k_end - self.k
+            self.k = k_end
+            fed[start + g] = base
+            k_next[start + g] = self.k
+            start += g + 1
+        ks = np.concatenate(segments).tolist() if segments else []
+        return ks, fed, k_next, frozenset(resyncs)
+
+
+class _Walk:
+    """One pass over the batches: the grid, the input feed, the recorded-output decoders."""
+
+    def __init__(self, context: rules.SourceContext, result: OfflineResult,
+                 origin: float) -> None:
+        self.context = context
+        self.result = result
+        self.port: InputPort = context.port
+        self.grid = _Grid(origin, context.period_s, context.max_gap_s, result.warnings)
+        self.feed = BatchFeed(context.contract, self.port)
+        self.names = {frame_id: name for frame_id, (_group, name) in context.ids.items()}
+        by_group = {group: frame_id for frame_id, (group, _name) in context.ids.items()}
+        self.currents_id = by_group.get("currents")
+        self.status_id = by_group.get("status")
+        self.rec_currents = BatchReceiver(context.contract, "currents")
+        self.rec_status = BatchReceiver(context.contract, "status")
+        self.n_read = 0
+        self.last_frame_s = origin
+
+    def block(self, batch: FrameBatch) -> CycleBlock:
+        """The cycles closed over ``batch`` and what each one sees."""
+        result = self.result
+        t = batch.timestamp
+        if result.first_frame_s is None:
+            result.first_frame_s = float(t[0])
+        self.last_frame_s = result.last_frame_s = max(self.last_frame_s, float(t.max()))
+        kinds = np.bincount(batch.kind, minlength=len(KIND_NAMES))
+        for index, count in enumerate(kinds.tolist()):
+            if count:
+                result.frames_by_kind[KIND_NAMES[index]] += count
+        standard = batch.kind == STANDARD
+        unique, counts = np.unique(batch.arbitration_id[standard], return_counts=True)
+        for frame_id, count in zip(unique.tolist(), counts.tolist(), strict=True):
+            name = self.names.get(frame_id)
+            if name is None:
+                result.rejections["unknown_id"] += count
+            else:
+                result.contract_frames[name] += count
+        ks, fed, k_next, resyncs = self.grid.assign(t, self.n_read)
+        self.n_read += batch.frames
+        result.frames_read = self.n_read
+        inputs = self.feed.updates(batch, standard, fed, len(ks))
+        statuses, recorded = self._recorded(batch, standard, fed, k_next, len(ks))
+        return CycleBlock(ks, self.grid.t_of(np.array(ks, np.int64)).tolist(), inputs,
+                          self.port.load, statuses, recorded, resyncs)
+
+    def last_block(self) -> CycleBlock:
+        """The cycles after the last batch up to the last one any frame belongs to."""
+        grid = self.grid
+        last = self.last_frame_s + rules.TIMESTAMP_TOLERANCE_S
+        k_end = grid.k
+        while grid.t_of(k_end) <= last:
+            k_end += 1
+        ks = list(range(grid.k, k_end))
+        grid.k = k_end
+        nothing: list[PortUpdate | None] = [None] * (len(ks) + 1)
+        return CycleBlock(ks, grid.t_of(np.array(ks, np.int64)).tolist(), nothing,
+                          self.port.load, [None] * (len(ks) + 1), [None] * (len(ks) + 1),
+                          frozenset())
+
+    def _recorded(self, batch: FrameBatch, standard: B, fed: I64, k_next: I64,
+                  n_cycles: int) -> tuple[list[list[RecordedStatus] | None],
+                                          list[list[Recorded] | None]]:
+        """Recorded controller outputs per position, in file order: the status frames, and
+        everything for ``--compare`` (all None without it)."""
+        events: list[tuple[int, int, Recorded]] = []  # (position, frame index, event)
+        origin, period_s = self.grid.origin, self.grid.period_s
+        rejections = self.result.rejections
+        for frame_id, receiver, prefix in ((self.currents_id, self.rec_currents,
+                                            "recorded_currents_"),
+                                           (self.status_id, self.rec_status,
+                                            "recorded_status_")):
+            if frame_id is None or (receiver is self.rec_currents
+                                    and not self.context.compare):
+                continue
+            index = np.flatnonzero(standard & (batch.arbitration_id == frame_id))
+            if not index.size:
+                continue
+            t = batch.timestamp[index]
+            verdicts = receiver.check(t, batch.dlc[index], batch.length[index],
+                                      batch.word[index])
+            for reason, count in count_codes(verdicts.codes).items():
+                rejections[prefix + reason] += count
+            ok = np.flatnonzero(verdicts.codes == ACCEPTED)
+            frames = index[ok].tolist()
+            cycles = np.rint((t[ok] - origin) / period_s).astype(np.int64).tolist()
+            positions = fed[index[ok]].tolist()
+            values = verdicts.values[ok]
+            if receiver is self.rec_currents:
+                for i, cycle, pos, row in zip(frames, cycles, positions, values.tolist(),
+                                              strict=True):
+                    currents = (row[0], row[1], row[2], row[3])  # the group's four roles
+                    events.append((pos, i, RecordedCurrents(cycle, currents)))
+            else:
+                events.extend(self._status_events(receiver, values, frames, cycles, positions,
+                                                  k_next))
+        statuses: list[list[RecordedStatus] | None] = [None] * (n_cycles + 1)
+        recorded: list[list[Recorded] | None] = [None] * (n_cycles + 1)
+        events.sort(key=lambda e: (e[0], e[1]))
+        for pos, _i, event in events:
+            if type(event) is RecordedStatus:
+                _file(statuses, pos, event)
+            if self.context.compare:
+                _file(recorded, pos, event)
+        return statuses, recorded
+
+    @staticmethod
+    def _status_events(receiver: BatchReceiver, values: F64, frames: list[int],
+                       cycles: list[int], positions: list[int],
+                       k_next: I64) -> list[tuple[int, int, Recorded]]:
+        roles = receiver.roles
+        state = values[:, roles.index("state")].tolist()
+        flags = values[:, roles.index("fault_flags")].tolist()
+        overruns = (np.maximum(0, np.trunc(values[:, roles.index("overruns")])).astype(np.int64)
+                    .tolist() if "overruns" in roles else [0] * len(frames))
+        fresh = (np.array(cycles, np.int64) >= k_next[frames]).tolist()
+        return [(pos, i, RecordedStatus(cycle, int(s), int(f), o, new))
+                for i, cycle, pos, s, f, o, new in zip(frames, cycles, positions, state, flags,
+                                                       overruns, fresh, strict=True)]
+
+
+def _file(positions: list[Any], pos: int, event: Recorded) -> None:
+    at = positions[pos]
+    if at is None:
+        positions[pos] = [event]
+    else:
+        at.append(event)

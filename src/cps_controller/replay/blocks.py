@@ -1,0 +1,145 @@
+"""What a frame source hands the offline replay engine: blocks of cycles and what they need.
+
+The engine (:class:`cps_controller.replay.offline.OfflineReplay`) owns the cycle loop; a
+:class:`CycleSource` owns the reading: it finds the cycle grid's origin, decides which cycles
+run and which frames each one sees, and delivers them as :class:`CycleBlock` objects. Two
+sources exist, one per way of reading (as python-can's ``LogReader`` picks a reader by suffix
+behind one interface): :class:`~cps_controller.replay.frame_source.MessageSource` frame by
+frame from any python-can reader, :class:`~cps_controller.replay.batch_source.BatchSource` in
+numpy batches from the native BLF reader. Both follow the rules stated here, and a test runs
+both over the same logs and demands identical results.
+
+The grid: the origin is the timestamp of the first recorded controller output frame among
+the first :data:`ORIGIN_SEARCH_FRAMES` frames (so re-run cycle indices, and with them the
+dither phase, line up with the recorded run), else the first frame's. Cycle ``k`` runs at
+``t_k = origin + k * period``; a frame stamped ``t`` is seen by the first cycle whose deadline
+``t_k + TIMESTAMP_TOLERANCE_S`` is not before ``t`` (the tolerance absorbs the formats'
+timestamp quantisation). A frame more than ``max_gap_s`` after the current cycle ends the grid
+there: that cycle runs, the cycles of the gap are skipped (a warning says how many) and the
+frame history of the invariant checker restarts.
+
+Positions: in a block of ``n`` cycles, position ``j < n`` is "before cycle ``ks[j]``" and
+position ``n`` is "after the block's last cycle" (frames read after it, before the next block
+or the end of the log). Not real-time safe (file reading); used by offline replay only.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Final, NamedTuple
+
+from cps_controller.canio.contract import Contract
+from cps_controller.replay.result import OfflineResult
+
+TIMESTAMP_TOLERANCE_S: Final = 1e-6
+ORIGIN_SEARCH_FRAMES: Final = 20_000  # frames buffered while looking for a recorded output
+DEFAULT_MAX_GAP_S: Final = 60.0
+INPUT_GROUPS: Final = ("joystick", "chamber", "supply", "position")
+OUTPUT_GROUPS: Final = ("currents", "status")
+
+Currents = tuple[float, float, float, float]
+
+
+class RecordedCurrents(NamedTuple):
+    """A recorded ``CPS_ValveCurrents`` frame (decoded and accepted) of ``cycle``."""
+
+    cycle: int
+    currents_ma: Currents
+
+
+class RecordedStatus(NamedTuple):
+    """A recorded ``CPS_Status`` frame (decoded and accepted) of ``cycle``.
+
+    ``fresh``: the cycle is not yet run where the frame is read, so the re-run's status grid
+    follows it there; ``overruns`` (count, >= 0) go into the re-run's status frames from then.
+    """
+
+    cycle: int
+    state: int
+    fault_flags: int
+    overruns: int
+    fresh: bool
+
+
+Recorded = RecordedCurrents | RecordedStatus
+
+
+@dataclass(slots=True)
+class CycleBlock:
+    """Consecutive re-run cycles (a gap may skip grid cycles between two) and their needs.
+
+    ``ks`` and ``t_ks`` are the cycles' indices and times (s, log clock). The lists below hold
+    one entry per position (``n + 1`` entries). ``inputs``: None, or an input-port update that
+    ``apply`` puts into the port there. ``statuses``: the recorded status frames read there
+    (None: none), which steer the re-run's status grid. ``recorded``: every recorded output
+    read there for ``--compare`` (None: none), in file order; without ``--compare`` the
+    recorded currents are left out. ``resyncs`` are the positions at which the invariant
+    checker's frame history restarts (after a skipped gap).
+    """
+
+    ks: list[int]
+    t_ks: list[float]
+    inputs: list[Any]
+    apply: Callable[[Any], None]
+    statuses: list[list[RecordedStatus] | None]
+    recorded: list[list[Recorded] | None]
+    resyncs: frozenset[int]
+
+
+@dataclass(frozen=True, slots=True)
+class SourceContext:
+    """What a source needs from the replay: the grid, the contract and the input port.
+
+    ``ids`` maps the contract's 11-bit IDs to ``(group, message name)``; recorded currents are
+    decoded only with ``compare``; ``port`` is the engine's input port (the per-frame source
+    feeds it, the batch source loads it).
+    """
+
+    period_s: float
+    max_gap_s: float
+    compare: bool
+    contract: Contract
+    port: Any
+    ids: dict[int, tuple[str, str]]
+
+
+class CycleSource(ABC):
+    """A recorded log as blocks of cycles (see the module docstring for the rules).
+
+    ``reader`` names the source in the replay summary. :meth:`blocks` fills the result's
+    reading facts as it goes (``frames_read``, ``frames_by_kind``, ``contract_frames``,
+    ``rejections`` of unknown IDs and recorded outputs, ``origin_s``, first and last frame,
+    warnings). A reading error (:class:`~cps_controller.replay.sources.LogReadError`) is
+    raised after the block of the cycles before it was delivered.
+    """
+
+    reader: str = "unknown"
+
+    @abstractmethod
+    def blocks(self, context: SourceContext, result: OfflineResult) -> Iterator[CycleBlock]:
+        """The log's cycles, block by block, once."""
+
+    def close(self) -> None:  # noqa: B027 - optional: sources without a file keep nothing open
+        """Release the log (idempotent)."""
+
+
+def frame_ids(contract: Contract) -> dict[int, tuple[str, str]]:
+    """The contract's 11-bit IDs -> ``(group, message name)``."""
+    ids: dict[int, tuple[str, str]] = {}
+    for group in contract.groups:
+        codec = contract.message(group)
+        ids[int(codec.frame_id)] = (str(group), str(codec.name))
+    return ids
+
+
+def no_gap_warning(frames: int) -> str:
+    """The warning when no recorded output was found within the origin search."""
+    return (f"no recorded controller output in the first {frames} frames: the cycle grid "
+            "starts at the first frame")
+
+
+def gap_warning(gap_s: float, frame_index: int, skipped: int) -> str:
+    """The warning for a skipped gap of ``gap_s`` (s) before frame ``frame_index``."""
+    return f"gap of {gap_s:.3f} s before frame {frame_index}: skipped {skipped} cycles"
