@@ -8,7 +8,7 @@ import can
 import pytest
 
 from cps_controller.canio.contract import Contract
-from cps_controller.canio.port import InputPort, OutputPort, PortCounters
+from cps_controller.canio.port import InputPort, OutputPort
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import ControlState, FaultFlag, Outputs, SensorStatus
 
@@ -151,19 +151,25 @@ def test_a_loaded_rejection_flag_adds_to_the_fed_ones(port: InputPort, contract:
     assert not port.snapshot(2, 0.002).chamber_e2e_error
 
 
-def test_the_batch_feed_hook_refuses_malformed_updates_and_counts(port: InputPort) -> None:
+def test_the_batch_feed_hook_refuses_malformed_updates_and_counts(
+    port: InputPort, contract: Contract
+) -> None:
     """A load() without one entry per input group, an unknown group or reason, or a negative
-    count is a programming error: ValueError naming what is expected, nothing changed."""
-    before = port.held()
+    count is a programming error: ValueError naming what is expected; the port then holds no
+    values, no counter changed."""
+    port.feed(contract.sender("chamber").frame(CHAMBER), 0.0)
     with pytest.raises(ValueError, match="joystick, chamber, supply, position"):
         port.load(((None,) * 3, (None,) * 4, None))
+    assert port.held() == InputPort(contract).held()
+    assert math.isnan(port.snapshot(1, 0.001).pressure_a_pa)
+    before = port.counters.as_dict()
     with pytest.raises(ValueError, match="not an input group"):
         port.count_checked("currents", 1, {})
     with pytest.raises(ValueError, match="bad_crc"):
         port.count_checked("chamber", 0, {"melted": 1})
     with pytest.raises(ValueError, match="cannot count -1"):
         port.count_checked("chamber", 0, {"bad_crc": -1})
-    assert port.held() == before and port.counters == PortCounters()
+    assert port.counters.as_dict() == before
 
 
 def test_output_frames_decode_to_the_outputs(contract: Contract) -> None:

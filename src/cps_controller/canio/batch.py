@@ -21,6 +21,7 @@ For offline replay (not real-time: numpy allocates per call).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Final, Protocol
 
@@ -72,12 +73,14 @@ def batch_supported(contract: Contract, group: str) -> bool:
     return codec.length <= 8 and all(s.length <= MAX_SIGNAL_BITS for s in codec.signals)
 
 
+@functools.lru_cache(maxsize=8)
 def batch_unsupported(contract: Contract) -> str | None:
     """Why the batch codecs cannot stand in for the contract's (None: they can).
 
     Every group's message must fit (:func:`batch_supported`), and a default frame of each
     group must encode and decode to what the contract's own sender and receiver give (a
-    set-up check; the tests prove the agreement over random payloads).
+    set-up check; the tests prove the agreement over random payloads). Answered once per
+    contract (a contract does not change once built).
     """
     for group in contract.groups:
         if not batch_supported(contract, group):

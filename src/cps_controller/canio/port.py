@@ -107,7 +107,7 @@ class InputPort:
                 slot = self._slot_of[group] = len(self._slot_of)
                 self._dispatch[codec.frame_id] = (receiver, slot, group)
         self._groups: tuple[str, ...] = tuple(self._slot_of)
-        if len(self._groups) != 4:  # load() and _assemble() know these four slots
+        if len(self._groups) != 4:  # snapshot() and _assemble() know four input slots
             raise ContractError(f"input port: expected 4 input groups, got {self._groups}")
         self._joystick = self._slot_of["joystick"]
         self._chamber = self._slot_of["chamber"]
@@ -174,25 +174,22 @@ class InputPort:
         none yet); its ``rejected`` flags are added to the port's (a flag set by :meth:`feed`
         stays set), and the next :meth:`snapshot` clears them as usual. Raises ValueError if
         ``update`` does not have one entry per input group (a programming error, never bus
-        input; nothing changes then). Real-time safe.
+        input; the port then holds no values). Real-time safe.
         """
         values, times_s, rejected = update
-        try:
-            # One entry per slot (joystick, chamber, supply, position), unpacked before any
-            # is stored: cheaper than checking lengths, and all or nothing.
-            v0, v1, v2, v3 = values
-            t0, t1, t2, t3 = times_s
-        except ValueError:
-            raise ValueError(
-                f"input port: an update needs {len(self._groups)} values and times "
-                f"({', '.join(self._groups)}), got {len(values)} and {len(times_s)}") from None
-        latest = self._latest
-        latest[0], latest[1], latest[2], latest[3] = v0, v1, v2, v3
-        times = self._time_s
-        times[0], times[1], times[2], times[3] = t0, t1, t2, t3
+        latest, times = self._latest, self._time_s
+        latest[:] = values
+        times[:] = times_s
+        slots = len(self._groups)
+        if len(latest) != slots or len(times) != slots:  # checked after: cheaper than before
+            self._latest = [None] * slots
+            self._time_s = [None] * slots
+            raise ValueError(f"input port: an update needs {slots} values and times "
+                             f"({', '.join(self._groups)}), got {len(latest)} and "
+                             f"{len(times)}")
         if rejected is not None:
             flags = self._rejected_since
-            for slot in range(len(flags)):
+            for slot in range(slots):
                 if rejected[slot]:
                     flags[slot] = True
 
@@ -232,8 +229,8 @@ class InputPort:
         """The core's inputs at ``time_s``; clears the per-cycle rejection flags. Never raises."""
         inputs = self._assemble(cycle, time_s)
         rejected = self._rejected_since
-        for index in range(len(rejected)):
-            rejected[index] = False
+        # The four slots one by one: no loop, in either build (this runs every cycle).
+        rejected[0] = rejected[1] = rejected[2] = rejected[3] = False
         return inputs
 
     def rehearse(self, cycle: int, time_s: float) -> Inputs:

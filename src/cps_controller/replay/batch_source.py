@@ -111,7 +111,7 @@ def _find_origin(batches: Iterator[FrameBatch], output_ids: I64,
     first = next((b for b in buffered if b.frames), None)
     if first is None:
         return buffered, None
-    result.warnings.append(rules.no_gap_warning(min(seen, rules.ORIGIN_SEARCH_FRAMES)))
+    result.warnings.append(rules.no_output_warning(min(seen, rules.ORIGIN_SEARCH_FRAMES)))
     return buffered, float(first.timestamp[0])
 
 
@@ -146,7 +146,7 @@ class _Grid:
             k[high] -= 1
         return k
 
-    def assign(self, t: F64, first_index: int) -> tuple[list[int], I64, I64, frozenset[int]]:
+    def assign(self, t: F64, first_index: int) -> tuple[I64, I64, I64, frozenset[int]]:
         """Cycles closed over a batch: (cycle ks, position of each frame, the next cycle at
         each frame, resync positions). Frame ``i`` is filed at position ``fed[i]``."""
         n = t.shape[0]
@@ -192,7 +192,7 @@ class _Grid:
             fed[start + g] = base
             k_next[start + g] = self.k
             start += g + 1
-        ks = np.concatenate(segments).tolist() if segments else []
+        ks = np.concatenate(segments) if segments else np.empty(0, np.int64)
         return ks, fed, k_next, frozenset(resyncs)
 
 
@@ -203,7 +203,9 @@ class _Walk:
                  origin: float) -> None:
         self.context = context
         self.result = result
-        self.port: InputPort = context.port
+        port = context.port
+        assert isinstance(port, InputPort)  # batch_unavailable() said so
+        self.port = port
         self.grid = _Grid(origin, context.period_s, context.max_gap_s, result.warnings)
         self.feed = BatchFeed(context.contract, self.port)
         self.names = {frame_id: name for frame_id, (_group, name) in context.ids.items()}
@@ -237,10 +239,11 @@ class _Walk:
         ks, fed, k_next, resyncs = self.grid.assign(t, self.n_read)
         self.n_read += batch.frames
         result.frames_read = self.n_read
-        inputs = self.feed.updates(batch, standard, fed, len(ks))
-        statuses, recorded = self._recorded(batch, standard, fed, k_next, len(ks))
-        return CycleBlock(ks, self.grid.t_of(np.array(ks, np.int64)).tolist(), inputs,
-                          self.port.load, statuses, recorded, resyncs)
+        n_cycles = int(ks.shape[0])
+        inputs = self.feed.updates(batch, standard, fed, n_cycles)
+        statuses, recorded = self._recorded(batch, standard, fed, k_next, n_cycles)
+        return CycleBlock(ks.tolist(), self.grid.t_of(ks).tolist(), inputs, self.port.load,
+                          statuses, recorded, resyncs)
 
     def last_block(self) -> CycleBlock:
         """The cycles after the last batch up to the last one any frame belongs to."""
@@ -281,7 +284,8 @@ class _Walk:
                 rejections[prefix + reason] += count
             ok = np.flatnonzero(verdicts.codes == ACCEPTED)
             frames = index[ok].tolist()
-            cycles = np.rint((t[ok] - origin) / period_s).astype(np.int64).tolist()
+            cycle_array = np.rint((t[ok] - origin) / period_s).astype(np.int64)
+            cycles = cycle_array.tolist()
             positions = fed[index[ok]].tolist()
             values = verdicts.values[ok]
             if receiver is self.rec_currents:
@@ -290,8 +294,9 @@ class _Walk:
                     currents = (row[0], row[1], row[2], row[3])  # the group's four roles
                     events.append((pos, i, RecordedCurrents(cycle, currents)))
             else:
-                events.extend(self._status_events(receiver, values, frames, cycles, positions,
-                                                  k_next))
+                fresh = (cycle_array >= k_next[index[ok]]).tolist()
+                events.extend(_status_events(receiver, values, frames, cycles, positions,
+                                             fresh))
         statuses: list[list[RecordedStatus] | None] = [None] * (n_cycles + 1)
         recorded: list[list[Recorded] | None] = [None] * (n_cycles + 1)
         events.sort(key=lambda e: (e[0], e[1]))
@@ -302,19 +307,16 @@ class _Walk:
                 _file(recorded, pos, event)
         return statuses, recorded
 
-    @staticmethod
-    def _status_events(receiver: BatchReceiver, values: F64, frames: list[int],
-                       cycles: list[int], positions: list[int],
-                       k_next: I64) -> list[tuple[int, int, Recorded]]:
-        roles = receiver.roles
-        state = values[:, roles.index("state")].tolist()
-        flags = values[:, roles.index("fault_flags")].tolist()
-        overruns = (np.maximum(0, np.trunc(values[:, roles.index("overruns")])).astype(np.int64)
-                    .tolist() if "overruns" in roles else [0] * len(frames))
-        fresh = (np.array(cycles, np.int64) >= k_next[frames]).tolist()
-        return [(pos, i, RecordedStatus(cycle, int(s), int(f), o, new))
-                for i, cycle, pos, s, f, o, new in zip(frames, cycles, positions, state, flags,
-                                                       overruns, fresh, strict=True)]
+def _status_events(receiver: BatchReceiver, values: F64, frames: list[int], cycles: list[int],
+                   positions: list[int], fresh: list[bool]) -> list[tuple[int, int, Recorded]]:
+    """Recorded status frames (accepted ones, their decoded values) as positioned events."""
+    roles = receiver.roles
+    state = values[:, roles.index("state")].tolist()
+    flags = values[:, roles.index("fault_flags")].tolist()
+    overruns = np.maximum(0, np.trunc(values[:, roles.index("overruns")])).astype(np.int64)
+    return [(pos, i, RecordedStatus(cycle, int(s), int(f), o, new))
+            for i, cycle, pos, s, f, o, new in zip(frames, cycles, positions, state, flags,
+                                                   overruns.tolist(), fresh, strict=True)]
 
 
 def _file(positions: list[Any], pos: int, event: Recorded) -> None:

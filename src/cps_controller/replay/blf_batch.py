@@ -116,7 +116,7 @@ class BlfBatchSource:
             signature, _hs, _ver, obj_size, obj_type = OBJ_BASE.unpack(head)
             if signature != b"LOBJ":
                 raise ObjectDataError(f"no BLF object signature (found {signature!r}, expected "
-                                 "b'LOBJ')", start)
+                                      "b'LOBJ')", start)
             if obj_size < OBJ_BASE.size:
                 raise ObjectDataError(f"object size {obj_size} is smaller than its header", start)
             body = read(obj_size - OBJ_BASE.size)
@@ -130,7 +130,7 @@ class BlfBatchSource:
                 continue
             if len(body) < CONTAINER.size:
                 raise ObjectDataError(f"log container header cut ({len(body)} of "
-                                 f"{CONTAINER.size} bytes)", start)
+                                      f"{CONTAINER.size} bytes)", start)
             method, _size = CONTAINER.unpack_from(body)
             payload = body[CONTAINER.size:]
             if method == NO_COMPRESSION:

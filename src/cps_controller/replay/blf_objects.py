@@ -172,7 +172,7 @@ def parse_objects(data: bytes, start_s: float,
                 if pos + 8 > end:
                     return pieces.batch(), search_from
                 raise ObjectDataError("could not find the next object (no 'LOBJ' signature "
-                                  "within 8 bytes)", pos, pieces.batch())
+                                      "within 8 bytes)", pos, pieces.batch())
             pos = found
         if pos + OBJ_BASE.size > end:
             return pieces.batch(), search_from
@@ -202,43 +202,52 @@ def parse_objects(data: bytes, start_s: float,
             ts_flags, _client, _ver, ticks = OBJ_V1.unpack_from(data, pos + OBJ_BASE.size)
         else:
             ts_flags, _status, _ver, ticks = OBJ_V2.unpack_from(data, pos + OBJ_BASE.size)
-        body = pos + header_bytes
         try:
-            if obj_type in (CAN_MESSAGE, CAN_MESSAGE2):
-                _channel, flags, dlc, can_id, can_data = CAN_MSG.unpack_from(data, body)
-                kind = (EXTENDED if can_id & EXT_FLAG else STANDARD)
-                if flags & REMOTE_FLAG:
-                    kind = REMOTE
-                pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF, kind, dlc,
-                           can_data[:dlc])
-            elif obj_type == CAN_ERROR_EXT_TYPE:
-                members = CAN_ERROR_EXT.unpack_from(data, body)
-                dlc, can_id, can_data = members[5], members[7], members[9]
-                pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF, ERROR, dlc,
-                           can_data[:dlc])
-            elif obj_type == CAN_FD_MESSAGE:
-                (_channel, flags, dlc, can_id, _fl, _bc, fd_flags, valid,
-                 can_data) = CAN_FD_MSG.unpack_from(data, body)
-                pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF,
-                           _fd_kind(bool(flags & REMOTE_FLAG), bool(fd_flags & 0x1), can_id),
-                           _DLC_TO_LEN[dlc] if dlc < 16 else 64, can_data[:valid])
-            elif obj_type == CAN_FD_MESSAGE_64:
-                members = CAN_FD_MSG_64.unpack_from(data, body)
-                dlc, valid, can_id, fd_flags = members[1], members[2], members[4], members[6]
-                ext_offset = members[13]
-                # python-can issue 1905: valid bytes beyond the object are zero-padded.
-                field_length = min(valid, (ext_offset or obj_size) - header_size
-                                   - CAN_FD_MSG_64.size)
-                start = body + CAN_FD_MSG_64.size
-                payload = data[start:start + max(field_length, 0)].ljust(valid, b"\x00")
-                pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF,
-                           _fd_kind(bool(fd_flags & 0x0010), bool(fd_flags & 0x1000), can_id),
-                           _DLC_TO_LEN[dlc] if dlc < 16 else 64, payload)
-            elif skipped is not None:
-                skipped[f"type {obj_type}"] += 1
+            _scalar_object(pieces, data, pos + header_bytes, obj_type, obj_size, header_size,
+                           (ticks, ts_flags, start_s), skipped)
         except struct.error:
             return pieces.batch(), search_from  # not enough data: carried over (python-can)
         pos = next_pos
+
+
+def _scalar_object(pieces: _Pieces, data: bytes, body: int, obj_type: int, obj_size: int,
+                   header_size: int, stamp: tuple[int, int, float],
+                   skipped: Counter[str] | None) -> None:
+    """One object read field by field, as python-can reads it (``body`` is the offset of its
+    data after the header; ``stamp`` its ticks, tick flags and the file's start time).
+    Raises struct.error when the object is cut short."""
+    ticks, ts_flags, start_s = stamp
+    if obj_type in (CAN_MESSAGE, CAN_MESSAGE2):
+        _channel, flags, dlc, can_id, can_data = CAN_MSG.unpack_from(data, body)
+        kind = (EXTENDED if can_id & EXT_FLAG else STANDARD)
+        if flags & REMOTE_FLAG:
+            kind = REMOTE
+        pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF, kind, dlc,
+                   can_data[:dlc])
+    elif obj_type == CAN_ERROR_EXT_TYPE:
+        members = CAN_ERROR_EXT.unpack_from(data, body)
+        dlc, can_id, can_data = members[5], members[7], members[9]
+        pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF, ERROR, dlc,
+                   can_data[:dlc])
+    elif obj_type == CAN_FD_MESSAGE:
+        (_channel, flags, dlc, can_id, _fl, _bc, fd_flags, valid,
+         can_data) = CAN_FD_MSG.unpack_from(data, body)
+        pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF,
+                   _fd_kind(bool(flags & REMOTE_FLAG), bool(fd_flags & 0x1), can_id),
+                   _DLC_TO_LEN[dlc] if dlc < 16 else 64, can_data[:valid])
+    elif obj_type == CAN_FD_MESSAGE_64:
+        members = CAN_FD_MSG_64.unpack_from(data, body)
+        dlc, valid, can_id, fd_flags = members[1], members[2], members[4], members[6]
+        ext_offset = members[13]
+        # python-can issue 1905: valid bytes beyond the object are zero-padded.
+        field_length = min(valid, (ext_offset or obj_size) - header_size - CAN_FD_MSG_64.size)
+        start = body + CAN_FD_MSG_64.size
+        payload = data[start:start + max(field_length, 0)].ljust(valid, b"\x00")
+        pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF,
+                   _fd_kind(bool(fd_flags & 0x0010), bool(fd_flags & 0x1000), can_id),
+                   _DLC_TO_LEN[dlc] if dlc < 16 else 64, payload)
+    elif skipped is not None:
+        skipped[f"type {obj_type}"] += 1
 
 
 def _fd_kind(remote: bool, fd: bool, can_id: int) -> int:

@@ -25,12 +25,14 @@ or the end of the log). Not real-time safe (file reading); used by offline repla
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, Final, NamedTuple
 
 from cps_controller.canio.contract import Contract
+from cps_controller.cycle.protocols import InputPortLike
 from cps_controller.replay.result import OfflineResult
 
 TIMESTAMP_TOLERANCE_S: Final = 1e-6
@@ -101,7 +103,7 @@ class SourceContext:
     max_gap_s: float
     compare: bool
     contract: Contract
-    port: Any
+    port: InputPortLike
     ids: dict[int, tuple[str, str]]
 
 
@@ -134,7 +136,15 @@ def frame_ids(contract: Contract) -> dict[int, tuple[str, str]]:
     return ids
 
 
-def no_gap_warning(frames: int) -> str:
+def currents_of(values: Mapping[str, float]) -> Currents:
+    """The four currents (mA) of decoded ``CPS_ValveCurrents`` values by role (NaN if one is
+    missing)."""
+    nan = math.nan
+    return (values.get("current_pa", nan), values.get("current_at", nan),
+            values.get("current_pb", nan), values.get("current_bt", nan))
+
+
+def no_output_warning(frames: int) -> str:
     """The warning when no recorded output was found within the origin search."""
     return (f"no recorded controller output in the first {frames} frames: the cycle grid "
             "starts at the first frame")

@@ -30,8 +30,9 @@ from cps_controller.replay.blocks import (
     RecordedCurrents,
     RecordedStatus,
     SourceContext,
+    currents_of,
     gap_warning,
-    no_gap_warning,
+    no_output_warning,
 )
 from cps_controller.replay.result import OfflineResult
 from cps_controller.replay.sources import LogReadError, LogSource
@@ -61,12 +62,6 @@ def _as_int(value: Any) -> int:
         return int(raw)
     except (TypeError, ValueError, OverflowError):
         return -1
-
-
-def _currents_of(values: dict[str, float]) -> tuple[float, float, float, float]:
-    nan = float("nan")
-    return (values.get("current_pa", nan), values.get("current_at", nan),
-            values.get("current_pb", nan), values.get("current_bt", nan))
 
 
 def feeder(port: InputPortLike) -> Callable[[Fed], None]:
@@ -115,7 +110,7 @@ class MessageSource(CycleSource):
             return
         result.origin_s = origin
         walk = _Walk(context, code, result, origin, self.block_cycles)
-        yield from walk.run(chain(buffered, frames))
+        yield from walk.run(chain(buffered, frames), float(buffered[0].timestamp))
 
 
 def _find_origin(frames: Iterator[can.Message], code: dict[int, int],
@@ -131,7 +126,7 @@ def _find_origin(frames: Iterator[can.Message], code: dict[int, int],
         if len(buffered) >= ORIGIN_SEARCH_FRAMES:
             break
     if buffered:
-        result.warnings.append(no_gap_warning(len(buffered)))
+        result.warnings.append(no_output_warning(len(buffered)))
         return buffered, float(buffered[0].timestamp)
     return buffered, None
 
@@ -183,6 +178,15 @@ class _Walk:
         self._new_block()
         return block
 
+    def _skip(self, t: float, k: int, t_k: float, frame_index: int) -> tuple[int, float]:
+        """A frame at ``t`` more than ``max_gap_s`` after cycle ``k`` (just closed): the grid
+        jumps to the frame's cycle, the checker resyncs there. Returns the new ``k, t_k``."""
+        origin, period_s = self.origin, self.context.period_s
+        skip_to = int((t - origin) / period_s)
+        self.result.warnings.append(gap_warning(t - t_k, frame_index, skip_to - k - 1))
+        self.resyncs.add(len(self.ks))
+        return skip_to, origin + skip_to * period_s
+
     def _recorded(self, code: int, msg: can.Message, t: float, k: int) -> Recorded | None:
         """A recorded output frame of the controller, decoded (None if rejected or not
         needed); rejections are counted as ``recorded_<group>_<reason>``."""
@@ -196,7 +200,7 @@ class _Walk:
             if values is None:
                 rejections["recorded_currents_" + str(accepted.reason)] += 1  # type: ignore[union-attr]
                 return None
-            return RecordedCurrents(cycle, _currents_of(values))
+            return RecordedCurrents(cycle, currents_of(values))
         accepted = self.rec_status.accept(msg, t)
         values = getattr(accepted, "values", None)
         if values is None:
@@ -208,7 +212,8 @@ class _Walk:
 
     # One function: the walk keeps its state in locals; an extra call per frame would cost
     # about a tenth of a microsecond on millions of frames.
-    def run(self, frames: Iterator[can.Message]) -> Iterator[CycleBlock]:
+    def run(self, frames: Iterator[can.Message],
+            first_frame_s: float) -> Iterator[CycleBlock]:
         context, result, origin = self.context, self.result, self.origin
         period_s, max_gap_s = context.period_s, context.max_gap_s
         tolerance = TIMESTAMP_TOLERANCE_S
@@ -225,27 +230,19 @@ class _Walk:
         status: list[RecordedStatus] | None = None
         got: list[Recorded] | None = None
         n_read = 0
-        first_frame_s: float | None = None
         last_frame_s = origin
         try:
             for msg in frames:
                 n_read += 1
                 t = float(msg.timestamp)
-                if first_frame_s is None:
-                    first_frame_s = t
                 if t > last_frame_s:
                     last_frame_s = t
                 if t > deadline:  # close every cycle that is due before this frame
                     if t - t_k > max_gap_s:
                         close(k, t_k, fed, status, got)
                         fed = status = got = None
-                        skip_to = int((t - origin) / period_s)
-                        result.warnings.append(gap_warning(t - t_k, n_read - 1,
-                                                           skip_to - k - 1))
-                        k = skip_to
-                        t_k = origin + k * period_s
+                        k, t_k = self._skip(t, k, t_k, n_read - 1)
                         deadline = t_k + tolerance
-                        self.resyncs.add(len(self.ks))
                     while t > deadline:
                         close(k, t_k, fed, status, got)
                         fed = status = got = None

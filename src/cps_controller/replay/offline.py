@@ -232,6 +232,7 @@ class _Run:
         outputs_list: list[Outputs] = []
         sends: list[bool] = []
         status_overruns: list[int] = []
+        add_inputs, add_outputs, add_send = inputs_list.append, outputs_list.append, sends.append
         for k, t_k, update, statuses in zip(block.ks, block.t_ks, block.inputs, block.statuses,
                                             strict=False):
             if update is not None:
@@ -243,15 +244,15 @@ class _Run:
             stepped = step(state, inputs)
             state = stepped.state
             outputs = stepped.outputs
-            inputs_list.append(inputs)
-            outputs_list.append(outputs)
+            add_inputs(inputs)
+            add_outputs(outputs)
             if seen:
                 send = k in status_cycles
                 if send:
                     status_cycles.discard(k)
             else:
                 send = status_due(k, period_ns, status_period_ns)
-            sends.append(send)
+            add_send(send)
             if send:
                 status_overruns.append(overruns)
             faults |= outputs.fault_flags

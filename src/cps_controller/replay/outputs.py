@@ -33,7 +33,7 @@ from cps_controller.canio.frame import Frame
 from cps_controller.canio.port import OutputPort, status_codes
 from cps_controller.core.types import Outputs
 from cps_controller.cycle.protocols import OutputPortLike, ReceiverLike
-from cps_controller.replay.blocks import Currents
+from cps_controller.replay.blocks import Currents, currents_of
 from cps_controller.replay.writers import frames_of_arrays
 from cps_controller.units import KN_TO_N
 
@@ -156,14 +156,8 @@ class FrameOutputs(OutputStage):
                 statuses.append(status)
             if own is not None:
                 values = getattr(own.accept(frame, t_k), "values", None)
-                decoded.append(None if values is None else _currents_of(values))
+                decoded.append(None if values is None else currents_of(values))
         return _FramesEmitted(currents, statuses, decoded)
-
-
-def _currents_of(values: dict[str, float]) -> Currents:
-    nan = math.nan
-    return (values.get("current_pa", nan), values.get("current_at", nan),
-            values.get("current_pb", nan), values.get("current_bt", nan))
 
 
 # --- in batches ---------------------------------------------------------------------------------
@@ -224,7 +218,8 @@ class _BatchEmitted:
         if receiver is None or not n:
             return [None] * n
         length = receiver.length
-        verdicts = receiver.check(np.array(self._t_ks, np.float64), np.full(n, length, np.int64),
+        verdicts = receiver.check(np.fromiter(self._t_ks, np.float64, n),
+                                  np.full(n, length, np.int64),
                                   np.full(n, length, np.int64), self._current_words)
         rows = verdicts.values[:, :4].tolist()
         accepted = (verdicts.codes == ACCEPTED).tolist()
@@ -258,10 +253,10 @@ class BatchOutputs(OutputStage):
             return _BatchEmitted(self, t_ks, [], np.empty(0, np.uint64), np.empty(0, np.uint64))
         columns = list(zip(*outputs, strict=True))
         current_words = self.currents.encode([_floats(columns[i]) for i in range(4)])
-        send = np.array(sends, np.bool_)
+        send = np.fromiter(sends, np.bool_, n)
         status_words = self.status.encode(_status_columns(
             [outputs[j] for j in np.flatnonzero(send).tolist()], overruns))
-        t_array = np.array(t_ks, np.float64)
+        t_array = np.fromiter(t_ks, np.float64, n)
         self._write(t_array, send, current_words, status_words)
         return _BatchEmitted(self, t_ks, t_array[send].tolist(), current_words, status_words)
 
