@@ -36,6 +36,7 @@ from cps_controller.canio.batch import (
     batch_unsupported,
     count_codes,
 )
+from cps_controller.canio.contract import OUTPUT_GROUPS
 from cps_controller.canio.port import InputPort, PortUpdate
 from cps_controller.replay import blocks as rules
 from cps_controller.replay.blf_batch import BlfBatchSource
@@ -81,7 +82,7 @@ class BatchSource(rules.CycleSource):
             raise ValueError(f"batch replay: {reason}")
         batches = iter(self._batches)
         output_ids = np.array([frame_id for frame_id, (group, _name) in context.ids.items()
-                               if group in ("currents", "status")], np.int64)
+                               if group in OUTPUT_GROUPS], np.int64)
         buffered, origin = _find_origin(batches, output_ids, result)
         if origin is None:
             return

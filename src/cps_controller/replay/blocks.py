@@ -38,8 +38,6 @@ from cps_controller.replay.result import OfflineResult
 TIMESTAMP_TOLERANCE_S: Final = 1e-6
 ORIGIN_SEARCH_FRAMES: Final = 20_000  # frames buffered while looking for a recorded output
 DEFAULT_MAX_GAP_S: Final = 60.0
-INPUT_GROUPS: Final = ("joystick", "chamber", "supply", "position")
-OUTPUT_GROUPS: Final = ("currents", "status")
 
 Currents = tuple[float, float, float, float]
 

@@ -19,9 +19,9 @@ from typing import Any, Final
 
 import can
 
+from cps_controller.canio.contract import OUTPUT_GROUPS
 from cps_controller.cycle.protocols import InputPortLike
 from cps_controller.replay.blocks import (
-    INPUT_GROUPS,
     ORIGIN_SEARCH_FRAMES,
     TIMESTAMP_TOLERANCE_S,
     CycleBlock,
@@ -98,11 +98,11 @@ class MessageSource(CycleSource):
         code: dict[int, int] = {}
         for frame_id, (group, _name) in context.ids.items():
             # Every input group goes to the port, the position too (Inputs carries it), as live.
-            if group in INPUT_GROUPS:
+            if group not in OUTPUT_GROUPS:
                 code[frame_id] = _INPUT
             elif group == "currents":
                 code[frame_id] = _CURRENTS
-            elif group == "status":
+            else:
                 code[frame_id] = _STATUS
         frames = iter(self._frames)
         buffered, origin = _find_origin(frames, code, result)
