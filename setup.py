@@ -30,6 +30,7 @@ RESOURCES: tuple[tuple[str, str], ...] = (("dbc", "*.dbc"), ("config", "**/*.tom
 #: mypyc-compatible: no monkeypatching of their classes, no runtime Protocol checks.
 COMPILED: tuple[str, ...] = (
     "src/cps_controller/canio/contract.py",
+    "src/cps_controller/canio/endpoints.py",
     "src/cps_controller/canio/e2e.py",
     "src/cps_controller/canio/port.py",
     "src/cps_controller/core/controller.py",

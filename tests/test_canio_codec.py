@@ -14,14 +14,8 @@ from hypothesis import strategies as st
 
 from conftest import CUSTOMER_DBC, CUSTOMER_ROLES
 from cps_controller.canio import e2e
-from cps_controller.canio.contract import (
-    GROUPS,
-    Accepted,
-    Contract,
-    Rejected,
-    RejectReason,
-    default_dbc_path,
-)
+from cps_controller.canio.contract import GROUPS, Contract, default_dbc_path
+from cps_controller.canio.endpoints import Accepted, Rejected, RejectReason
 
 _DEFAULT = Contract.from_dbc_path(default_dbc_path())
 

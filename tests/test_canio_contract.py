@@ -10,9 +10,9 @@ import pytest
 
 from conftest import CUSTOMER_ROLES, make_config, write_customer_dbc
 from cps_controller.canio import e2e
-from cps_controller.canio.contract import (
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import (
     Accepted,
-    Contract,
     FrameReceiver,
     FrameSender,
     Rejected,

@@ -13,7 +13,8 @@ import can
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cps_controller.canio.contract import GROUPS, Accepted, Contract, Rejected
+from cps_controller.canio.contract import GROUPS, Contract
+from cps_controller.canio.endpoints import Accepted, Rejected
 from cps_controller.config import CpsConfig
 from cps_controller.core.types import ControlState, FaultFlag, Inputs, Outputs
 from cps_controller.cycle.invariants import InvariantChecker

@@ -9,7 +9,8 @@ from typing import NamedTuple
 import can
 import pytest
 
-from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Accepted
 from cps_controller.config import CpsConfig, load_config
 from cps_controller.errors import ConfigError
 from cps_controller.hydraulics.valve_map import IdealValve

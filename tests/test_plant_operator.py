@@ -7,7 +7,8 @@ from pathlib import Path
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Accepted
 from cps_controller.config import JoystickConfig, load_config
 from cps_controller.plant.operator import (
     PositionOperator,

@@ -14,7 +14,8 @@ from functools import cache
 import can
 import pytest
 
-from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Accepted
 from cps_controller.core.types import ControlState, FaultFlag
 from cps_controller.sim.lockstep import SimulationResult, run_lockstep
 from cps_controller.sim.runs import load_run

@@ -16,7 +16,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cps_controller.canio import e2e
-from cps_controller.canio.contract import Accepted, Contract, Rejected
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Accepted, Rejected
 from cps_controller.canio.port import InputPort
 from cps_controller.config import load_config
 from cps_controller.errors import ConfigError, LogFileError, ScenarioError, ValveMapError

@@ -7,7 +7,8 @@ import math
 import can
 import pytest
 
-from cps_controller.canio.contract import Accepted, Contract, Rejected
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Accepted, Rejected
 from cps_controller.config import load_config
 from cps_controller.errors import ScenarioError
 from cps_controller.plant.machine_faults import PlantFaults, SensorFault, SupplyCollapse, ValveStuck

@@ -8,7 +8,8 @@ from pathlib import Path
 import can
 import pytest
 
-from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Accepted
 from cps_controller.cli.main import main
 from cps_controller.sim.lockstep import SimulationResult, run_lockstep
 from cps_controller.sim.report import write_outputs

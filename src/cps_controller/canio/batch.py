@@ -1,12 +1,12 @@
 """Batched receivers and senders: the contract's checks and codecs over numpy arrays.
 
 :class:`BatchReceiver` applies exactly the checks of
-:class:`~cps_controller.canio.contract.FrameReceiver` (DLC, data length, CRC, repeated
+:class:`~cps_controller.canio.endpoints.FrameReceiver` (DLC, data length, CRC, repeated
 counter, counter jump with the resynchronisation gap, raw range), in the same order and with the
 same counter bookkeeping, to all frames of one message at once, and decodes the accepted ones
 with the same arithmetic (``raw * scale`` plus the offset when it is not 0). Its counter state
 carries over from one call to the next, so a long log can be fed in pieces.
-:class:`BatchSender` encodes like :class:`~cps_controller.canio.contract.FrameSender`
+:class:`BatchSender` encodes like :class:`~cps_controller.canio.endpoints.FrameSender`
 (NaN -> default, clamp, ``round((v - offset) / scale)``, counter, CRC) and keeps its own alive
 counter. Both are built from the :class:`~cps_controller.canio.contract.Contract`'s signal
 codecs, so a customer DBC works the same; :func:`batch_supported` says when one does not fit
@@ -30,7 +30,8 @@ import numpy.typing as npt
 
 from cps_controller.canio import e2e
 from cps_controller.canio.codec import MessageCodec, SignalCodec
-from cps_controller.canio.contract import Contract, RejectReason, fixed_payload_bits
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import RejectReason, fixed_payload_bits
 from cps_controller.canio.port import InputPort, PortUpdate
 
 #: Verdict codes: 0 accepted, then one per reject reason in this order.

@@ -21,14 +21,8 @@ from dataclasses import dataclass, field, fields
 
 import can
 
-from cps_controller.canio.contract import (
-    GROUPS,
-    OUTPUT_GROUPS,
-    Contract,
-    FrameReceiver,
-    Rejected,
-    RejectReason,
-)
+from cps_controller.canio.contract import GROUPS, OUTPUT_GROUPS, Contract
+from cps_controller.canio.endpoints import FrameReceiver, Rejected, RejectReason
 from cps_controller.core.types import INF, Inputs, Outputs, SensorStatus
 from cps_controller.errors import ContractError
 from cps_controller.units import BAR_TO_PA, KN_TO_N
@@ -197,7 +191,7 @@ class InputPort:
         """Count frames of ``group`` checked outside the port (the batch-feed hook's counters).
 
         ``accepted`` frames passed every check; ``rejected`` maps a
-        :class:`~cps_controller.canio.contract.RejectReason` value to how many frames failed
+        :class:`~cps_controller.canio.endpoints.RejectReason` value to how many frames failed
         that check: the counters then read as if :meth:`feed` had taken every frame. Raises
         ValueError for an unknown group or reason or a negative count (a programming error).
         """

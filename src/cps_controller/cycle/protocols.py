@@ -79,6 +79,6 @@ class ControllerLike(Protocol[StateT]):
 
 
 class ReceiverLike(Protocol):
-    """``canio.contract.FrameReceiver``: checks and decodes one group's frames."""
+    """``canio.endpoints.FrameReceiver``: checks and decodes one group's frames."""
 
     def accept(self, msg: can.Message, time_s: float) -> Any: ...

@@ -22,7 +22,8 @@ from typing import Protocol
 
 import can
 
-from cps_controller.canio.contract import Contract, Rejected
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Rejected
 from cps_controller.config import CpsConfig
 from cps_controller.errors import ConfigError
 from cps_controller.plant.machine_faults import PlantFaults

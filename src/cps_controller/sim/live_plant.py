@@ -23,7 +23,8 @@ from typing import Any
 import can
 import structlog
 
-from cps_controller.canio.contract import Accepted, Contract
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Accepted
 from cps_controller.config import CpsConfig, load_config
 from cps_controller.core.types import ControlState
 from cps_controller.runtime.executor import Tick

@@ -1,0 +1,336 @@
+"""One group's frames at run time: :class:`FrameSender` encodes, :class:`FrameReceiver` checks and
+decodes; both are built by :class:`cps_controller.canio.contract.Contract` from the resolved roles.
+
+In the cycle neither raises: a value out of range is clamped on sending, a bad frame becomes a
+:class:`Rejected` result on receiving. Values are in the DBC's units.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any, Literal, NamedTuple, overload
+
+import can
+
+from cps_controller.canio import e2e
+from cps_controller.canio.codec import MessageCodec, SignalCodec
+from cps_controller.canio.codegen import (
+    compile_decoder,
+    compile_encoder,
+    compile_positional_encoder,
+)
+from cps_controller.canio.frame import Frame
+
+# Results are NamedTuples, not frozen dataclasses: they are built for every received frame and
+# a frozen dataclass's __init__ costs about four times as much.
+
+
+class RejectReason(StrEnum):
+    """Why a received frame was not accepted; the values are the counter names."""
+
+    WRONG_DLC = "wrong_dlc"
+    BAD_CRC = "bad_crc"
+    REPEATED_COUNTER = "repeated_counter"
+    COUNTER_JUMP = "counter_jump"
+    DECODE_ERROR = "decode_error"
+    OUT_OF_RANGE = "out_of_range"
+
+
+class Accepted(NamedTuple):
+    """A frame that passed every check: values by role (DBC units) and its alive counter."""
+
+    values: dict[str, float]
+    counter: int
+
+
+class Rejected(NamedTuple):
+    """A frame that failed a check: the first failing check and a detail naming the field."""
+
+    reason: RejectReason
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class RoleBinding:
+    """Where one role lives: group, message, signal codec."""
+
+    role: str
+    group: str
+    message: str
+    signal: SignalCodec
+
+
+def fixed_payload_bits(codec: MessageCodec, driven: set[str]) -> tuple[int, int]:
+    """The raw defaults of the data signals no role drives (names not in ``driven``), in place:
+    (little-endian payload word, big-endian payload word). Senders OR them into every frame."""
+    fixed_little = 0
+    fixed_big = 0
+    for sig in codec.data_signals:
+        if sig.name not in driven:
+            bits = (sig.raw_default & sig.mask) << sig.shift
+            if sig.little_endian:
+                fixed_little |= bits
+            else:
+                fixed_big |= bits
+    return fixed_little, fixed_big
+
+
+class FrameSender:
+    """Encodes one group's values into E2E-protected frames; owns its alive counter.
+
+    Real-time safe: :meth:`frame` never raises. Missing, NaN or non-numeric values are sent as
+    the signal's default (0 clamped into range); out-of-range values are clamped.
+    """
+
+    def __init__(self, group: str, codec: MessageCodec, roles: Sequence[RoleBinding]) -> None:
+        self.group = group
+        self.codec = codec
+        self.roles: tuple[str, ...] = tuple(b.role for b in roles)
+        self._frame_id = codec.frame_id
+        self._extended = codec.is_extended_id
+        self._length = codec.length
+        self._e2e = codec.e2e
+        self._id_state = codec.id_state
+        self._counter = e2e.COUNTER_MASK  # the first frame carries 0
+        fixed_little, fixed_big = fixed_payload_bits(codec, {b.signal.name for b in roles})
+        self._encoder = compile_encoder(
+            [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
+        )
+        self._encode = self._encoder.function
+        self._positional = compile_positional_encoder(
+            [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
+        )
+        self._encode_positional = self._positional.function
+
+    @property
+    def counter(self) -> int:
+        """Alive counter of the last frame sent (15 before the first)."""
+        return self._counter
+
+    def payload(self, values: Mapping[str, float]) -> bytes:
+        """The protected payload for ``values`` by role; advances the alive counter."""
+        try:
+            word: int = self._encode(values)
+        except (TypeError, ValueError, OverflowError):
+            word = self._encode(self._sanitised(values))
+        counter = self._counter = (self._counter + 1) & e2e.COUNTER_MASK
+        if self._e2e:
+            word |= counter << e2e.COUNTER_SHIFT
+            word |= e2e.e2e_crc_of_word(self._id_state, word)
+        return word.to_bytes(self._length, "little")
+
+    def frame(self, values: Mapping[str, float], timestamp_s: float = 0.0) -> can.Message:
+        """A classic CAN frame for ``values`` by role (DBC units), counter and CRC filled."""
+        return Frame(
+            timestamp=timestamp_s,
+            arbitration_id=self._frame_id,
+            is_extended_id=self._extended,
+            dlc=self._length,
+            data=self.payload(values),
+            check=False,
+        )
+
+    def frame_of(self, timestamp_s: float, *values: float, advance: bool = True) -> can.Message:
+        """As :meth:`frame`, values given positionally in :attr:`roles` order (no dict).
+
+        Same payload as ``frame(dict(zip(roles, values)))``; a hot path's way to send.
+        ``advance=False`` builds the frame with the next alive counter but does not advance it:
+        the live loop's warm-up before a deadline (``runtime.warm_up_us``) runs the same code,
+        throws the frame away, and the next real frame carries the counter it would have
+        carried anyway.
+        """
+        counter = (self._counter + 1) & e2e.COUNTER_MASK
+        if advance:
+            self._counter = counter
+        return self._frame_with(counter, timestamp_s, values)
+
+    def _frame_with(self, counter: int, timestamp_s: float,
+                    values: tuple[float, ...]) -> can.Message:
+        try:
+            word: int = self._encode_positional(*values)
+        except (TypeError, ValueError, OverflowError):
+            word = self._encode(self._sanitised(dict(zip(self.roles, values, strict=False))))
+        if self._e2e:
+            word |= counter << e2e.COUNTER_SHIFT
+            word |= e2e.e2e_crc_of_word(self._id_state, word)
+        # Positional arguments of can.Message: timestamp, arbitration_id, is_extended_id,
+        # is_remote_frame, is_error_frame, channel, dlc, data (check stays False).
+        return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
+                     self._length, word.to_bytes(self._length, "little"))
+
+    def _sanitised(self, values: Mapping[str, Any]) -> dict[str, float]:
+        # Slow path for non-numeric input: anything float() refuses becomes NaN -> default.
+        clean: dict[str, float] = {}
+        for role in self.roles:
+            try:
+                clean[role] = float(values.get(role, math.nan))
+            except (TypeError, ValueError, OverflowError):
+                clean[role] = math.nan
+        return clean
+
+
+class FrameReceiver:
+    """Checks and decodes one group's frames; owns its alive-counter tracking.
+
+    Checks in order: DLC, CRC, repeated counter, counter jump, decode, range. The first frame,
+    and the first after a gap longer than ``timeout_s``, resynchronises the counter.
+    Real-time safe: :meth:`accept` never raises.
+    """
+
+    def __init__(
+        self,
+        group: str,
+        codec: MessageCodec,
+        roles: Sequence[RoleBinding],
+        *,
+        timeout_s: float,
+        max_counter_jump: int,
+        check_e2e: bool,
+    ) -> None:
+        self.group = group
+        self.codec = codec
+        self.roles: tuple[str, ...] = tuple(b.role for b in roles)
+        self.timeout_s = timeout_s
+        self.max_counter_jump = max_counter_jump
+        self._length = codec.length
+        self._check_e2e = check_e2e and codec.e2e
+        self._id_state = codec.id_state
+        self._last_counter = 0
+        self._last_time_s: float | None = None
+        self._last_frame: can.Message | None = None  # the last frame that passed every check
+        self._has_big = any(not b.signal.little_endian for b in roles)
+        self._bindings = tuple(roles)
+        pairs = [(b.role, b.signal) for b in roles]
+        self._decoder = compile_decoder(pairs)
+        self._decode = self._decoder.function
+        self._decode_tuple = compile_decoder(pairs, "tuple").function
+        self._signal_names = {b.role: f"{codec.name}.{b.signal.name}" for b in roles}
+
+    def _out_of_range(self, index: int, word: int, big: int) -> Rejected:
+        binding = self._bindings[index]
+        sig = binding.signal
+        raw = ((word if sig.little_endian else big) >> sig.shift) & sig.mask
+        if raw >= sig.sign_threshold:
+            raw -= sig.full_range
+        return Rejected(
+            RejectReason.OUT_OF_RANGE,
+            f"{self._signal_names[binding.role]} = {sig.to_physical(raw):g} outside "
+            f"[{sig.low:g}, {sig.high:g}]",
+        )
+
+    def reset(self) -> None:
+        """Forget the counter history: the next frame resynchronises."""
+        self._last_time_s = None
+
+    def _verify(self, msg: can.Message) -> int | Rejected:
+        """DLC and CRC checks (no state): the payload as a little-endian int if they pass."""
+        data = msg.data
+        if msg.dlc != self._length:
+            return Rejected(
+                RejectReason.WRONG_DLC,
+                f"{self.codec.name}: DLC {msg.dlc}, expected {self._length}",
+            )
+        try:
+            if len(data) != self._length:
+                return Rejected(
+                    RejectReason.DECODE_ERROR,
+                    f"{self.codec.name}: {len(data)} data bytes for DLC {msg.dlc}",
+                )
+            word = int.from_bytes(data, "little")
+        except TypeError:
+            return Rejected(RejectReason.DECODE_ERROR, f"{self.codec.name}: no payload")
+        if self._check_e2e and word & 0xFF != e2e.e2e_crc_of_word(self._id_state, word):
+            return Rejected(
+                RejectReason.BAD_CRC,
+                f"{self.codec.name}: CRC 0x{word & 0xFF:02X}, expected "
+                f"0x{e2e.e2e_crc_of_word(self._id_state, word):02X}",
+            )
+        return word
+
+    def _check(self, msg: can.Message, time_s: float) -> int | Rejected:
+        """DLC, CRC and alive-counter checks; the payload as a little-endian int if they pass."""
+        word = self._verify(msg)
+        if type(word) is not int:
+            return word
+        if self._check_e2e:
+            counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
+            last_time_s = self._last_time_s
+            previous = self._last_counter
+            self._last_counter = counter
+            self._last_time_s = time_s
+            if last_time_s is not None and time_s - last_time_s <= self.timeout_s:
+                step = (counter - previous) & e2e.COUNTER_MASK
+                if step == 0:
+                    return Rejected(
+                        RejectReason.REPEATED_COUNTER,
+                        f"{self.codec.name}: alive counter {counter} repeated",
+                    )
+                if step > self.max_counter_jump:
+                    return Rejected(
+                        RejectReason.COUNTER_JUMP,
+                        f"{self.codec.name}: alive counter {previous} -> {counter} "
+                        f"(+{step} > {self.max_counter_jump})",
+                    )
+        self._last_frame = msg
+        return word
+
+    def _big(self, word: int) -> int:
+        # Motorola signals read the payload as a big-endian integer.
+        return int.from_bytes(word.to_bytes(self._length, "little"), "big") if self._has_big else 0
+
+    @overload
+    def accept(self, msg: can.Message, time_s: float) -> Accepted | Rejected: ...
+
+    @overload
+    def accept(self, msg: can.Message, time_s: float, *,
+               named: Literal[True]) -> Accepted | Rejected: ...
+
+    @overload
+    def accept(self, msg: can.Message, time_s: float, *,
+               named: Literal[False]) -> tuple[float, ...] | Rejected: ...
+
+    def accept(self, msg: can.Message, time_s: float, *,
+               named: bool = True) -> Accepted | tuple[float, ...] | Rejected:
+        """Check and decode ``msg`` seen at ``time_s`` (s, the shell's clock).
+
+        ``named`` (default): an :class:`Accepted` with the values by role and the alive
+        counter. ``named=False``: the values alone, in :attr:`roles` order, no dict built (the
+        ports' per-frame path). A failed check is a :class:`Rejected` either way.
+        """
+        word = self._check(msg, time_s)
+        if type(word) is not int:
+            return word  # type: ignore[return-value]  # a Rejected
+        big = self._big(word) if self._has_big else 0
+        if named:
+            values = self._decode(word, big)
+            if type(values) is int:
+                return self._out_of_range(values, word, big)
+            return Accepted(values, (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK)
+        ordered = self._decode_tuple(word, big)
+        if type(ordered) is int:
+            return self._out_of_range(ordered, word, big)
+        result: tuple[float, ...] = ordered
+        return result
+
+    def rehearse(self) -> int:
+        """Check (DLC, CRC) and decode the last accepted frame again, changing nothing.
+
+        The live loop calls this shortly before a deadline so that the code and tables the
+        next frame needs are in the CPU caches (``runtime.warm_up_us``). No counter, no alive
+        counter and no stored value changes. Returns the number of values decoded (0 if no
+        frame has passed yet, or the payload decodes out of range).
+        """
+        frame = self._last_frame
+        if frame is None:
+            return 0
+        word = self._verify(frame)
+        if type(word) is not int:
+            return 0
+        values = self._decode_tuple(word, self._big(word) if self._has_big else 0)
+        if type(values) is int:
+            return 0
+        return len(values)
+
