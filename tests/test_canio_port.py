@@ -21,6 +21,14 @@ def port(contract: Contract, cfg: CpsConfig) -> InputPort:
     return InputPort(contract)
 
 
+def _fields(inputs: object) -> tuple[object, ...]:
+    """A NamedTuple's fields with NaN as a marker: NaN equals NaN in tuple comparison only when
+    both are one object, which holds for pure Python and not for the compiled port's reboxed
+    floats."""
+    assert isinstance(inputs, tuple)
+    return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in inputs)
+
+
 def test_snapshot_before_any_frame_has_infinite_ages_and_nan_pressures(port: InputPort) -> None:
     """With no frame received, ages are inf, pressures NaN, statuses not available."""
     inputs = port.snapshot(0, 1.0)
@@ -132,7 +140,7 @@ def test_loading_what_a_fed_port_holds_gives_the_same_inputs(
     loaded.count_checked("supply", 0, {"bad_crc": 1})
     assert loaded.held() == port.held()
     assert loaded.groups == port.groups == ("joystick", "chamber", "supply", "position")
-    assert loaded.snapshot(3, 1.010) == port.snapshot(3, 1.010)
+    assert _fields(loaded.snapshot(3, 1.010)) == _fields(port.snapshot(3, 1.010))
     assert loaded.snapshot(4, 1.011).supply_e2e_error is False  # cleared as usual
     assert loaded.counters == port.counters
 
