@@ -164,10 +164,11 @@ def test_the_plant_wrapper_steps_the_pure_functions() -> None:
         before = plant.state
         ps, pt = plant.pressure_s_pa, plant.pressure_t_pa
         drops = valve_drops_pa(before.pressure_a_pa, before.pressure_b_pa, ps, pt)
-        mirror = ValveDynamics(PARAMS.valve_hysteresis_ma, PARAMS.valve_response_time_s,
-                               PARAMS.max_current_ma)
+        mirror = ValveDynamics(PARAMS.valve_hysteresis_ma, PARAMS.valve_time_constant_s,
+                               PARAMS.max_current_ma, ch.opening_current_ma, PARAMS.valve_lag)
         mirror.played_ma = list(plant.valves.played_ma)
         mirror.effective_ma = list(plant.valves.effective_ma)
+        mirror.stroke = list(plant.valves.stroke)
         k_m3_s = flow_coefficients(ch, mirror.advance(DT, command), drops, PARAMS.nominal_dp_pa,
                                    PARAMS.coefficient_dp_floor_pa)
         expected = ros2_step(before, (*k_m3_s, 15e3, ps, pt), PARAMS, DT,

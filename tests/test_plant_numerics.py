@@ -46,10 +46,18 @@ def currents_at(t: float) -> Currents:
     return command
 
 
-def test_plant_matches_radau_reference_on_fig4_sequence() -> None:
-    """Under the same currents (hysteresis output, lag, openings) and load, the plant's x, v,
-    p_A, p_B stay within the stated tolerances of solve_ivp(Radau, rtol=1e-8)."""
-    cfg = load_config(PAPER)
+READINGS = {
+    "opening": [],  # the default: tau = t_V / 3 on the opening
+    "current": ["plant.valve_lag=current", "plant.valve_response_time_constants=1"],  # old
+}
+
+
+@pytest.mark.parametrize("reading", sorted(READINGS))
+def test_plant_matches_radau_reference_on_fig4_sequence(reading: str) -> None:
+    """Under the same currents (hysteresis output, lag of the openings or of the currents, seat)
+    and load, the plant's x, v, p_A, p_B stay within the stated tolerances of
+    solve_ivp(Radau, rtol=1e-8), for either reading of t_V."""
+    cfg = load_config(PAPER, READINGS[reading])
     v = cfg.valves
     ch = IdealValve(
         v.nominal_flow_m3_s, v.nominal_pressure_drop_pa, v.opening_current_ma, v.max_current_ma
@@ -61,14 +69,21 @@ def test_plant_matches_radau_reference_on_fig4_sequence() -> None:
     assert plant.cavitation_events == 0  # the reference models neither clamps nor stops
     assert min(s.position_m for s in trace.samples) > 0.0
 
-    # Independent formulation of Eq. 6 with the valve lag as states, in scaled units
-    # (mm, mm/s, bar, mA) so one absolute tolerance fits every component.
+    # Independent formulation of Eq. 6 with the valve openings as states, in scaled units
+    # (mm, mm/s, bar, opening 0..1) so one absolute tolerance fits every component.
     cyl, pl = cfg.cylinder, cfg.plant
     assert pl is not None
     ap, ar, stroke = cyl.piston_area_m2, cyl.rod_area_m2, cyl.stroke_m
     e, m, d = pl.bulk_modulus_pa, pl.mass_kg, pl.viscous_damping_ns_m
     ps, pt = cfg.supply.supply_pressure_pa, cfg.supply.tank_pressure_pa
-    pn, q_n, tau = v.nominal_pressure_drop_pa, v.nominal_flow_m3_s, v.response_time_s
+    pn, q_n = v.nominal_pressure_drop_pa, v.nominal_flow_m3_s
+    # "opening": the poppet's opening lags with tau = t_V / 3 towards the static stroke of the
+    # played current (negative below I_open: pressed onto the seat), the states are openings.
+    # "current": the current lags with tau = t_V, the states are currents (mA / span).
+    assert pl.valve_lag == reading
+    on_opening = reading == "opening"
+    tau = v.response_time_s / pl.valve_response_time_constants
+    i_open, span = ch.opening_current_ma, ch.max_current_ma - ch.opening_current_ma
     gamma = pl.orifice_regularisation_bar * 1e5
 
     def r(dp: float) -> float:
@@ -76,13 +91,21 @@ def test_plant_matches_radau_reference_on_fig4_sequence() -> None:
 
     def rhs(t: float, y: np.ndarray, played: Currents) -> list[float]:
         x, vel, pa, pb = y[0] * 1e-3, y[1] * 1e-3, y[2] * 1e5, y[3] * 1e5
-        xi = [ch.opening(float(i)) for i in y[4:8]]
+        if on_opening:
+            xi = [min(max(float(stroke), 0.0), 1.0) for stroke in y[4:8]]
+        else:
+            xi = [ch.opening(float(i) * span) for i in y[4:8]]
         qa = q_n * (xi[0] * r(ps - pa) - xi[1] * r(pa - pt))
         qb = q_n * (xi[2] * r(ps - pb) - xi[3] * r(pb - pt))
         acc = (pa * ap - pb * ar - d * vel - load(t)) / m
         dpa = e / (cyl.dead_volume_a_m3 + ap * x) * (qa - ap * vel)
         dpb = e / (cyl.dead_volume_b_m3 + ar * (stroke - x)) * (qb + ar * vel)
-        lag = [(played[k] - y[4 + k]) / tau for k in range(4)]
+        if on_opening:
+            goals = [min((played[k] - i_open) / span, 1.0) for k in range(4)]
+            lag = [0.0 if y[4 + k] <= 0.0 and goals[k] <= 0.0 else (goals[k] - y[4 + k]) / tau
+                   for k in range(4)]
+        else:
+            lag = [(played[k] / span - y[4 + k]) / tau for k in range(4)]
         return [vel * 1e3, acc * 1e3, dpa * 1e-5, dpb * 1e-5, *lag]
 
     # Integrate piecewise between changes of the play output (the piecewise-constant input).

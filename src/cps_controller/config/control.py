@@ -83,7 +83,10 @@ class ValvesConfig(_Model):
     nominal_pressure_drop_bar: float = Field(gt=0, le=500, description="p_N")
     opening_current_ma: float = Field(ge=0, le=3000, description="current before the poppet moves")
     max_current_ma: float = Field(gt=0, le=3000, description="I_max, fully open")
-    response_time_ms: float = Field(ge=0, le=10_000, description="t_V, valve time constant")
+    response_time_ms: float = Field(
+        ge=0, le=10_000,
+        description="t_V, valve response time: the time to reach a new opening (95 %)",
+    )
     characteristic: ValveCharacteristic = ValveCharacteristic.IDEAL
     map_file: Path | None = Field(
         default=None, description="CSV map (current_mA, pressure_drop_bar, flow_l_min)"

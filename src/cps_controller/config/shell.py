@@ -115,6 +115,18 @@ class PlantConfig(_Model):
     sensor_offset_bar: float = Field(default=0.0, ge=-50, le=50)
     seed: int = Field(default=1, ge=0)
     integration_substeps: int = Field(default=6, ge=1, le=1000, description="per 1.5 ms cycle")
+    # How the plant reads t_V ([valves] response_time_ms; plant/valves.py). "opening" with 3
+    # time constants (the default): t_V is a response time, the poppet's opening lags with
+    # tau = t_V / 3 and so reaches 95 % of a new opening within t_V. "current" with 1 is the
+    # old reading (tau = t_V on the current, before the static characteristic), kept for
+    # comparison (docs/validation.md).
+    valve_lag: Literal["opening", "current"] = Field(
+        default="opening", description="what lags: the poppet's opening or the current"
+    )
+    valve_response_time_constants: float = Field(
+        default=3.0, ge=1.0, le=10.0,
+        description="t_V / tau: 3 = t_V is the 95 % time, 2.3 the 90 % time, 1 a time constant",
+    )
 
     @property
     def viscous_damping_ns_m(self) -> float:

@@ -68,7 +68,7 @@ class CoreParams:
 
     # --- valves ---
     nominal_pressure_drop_pa: float  #: p_N > 0, at which the characteristic gives Q_N
-    valve_response_time_s: float  #: t_V >= 0, the valves' first-order time constant
+    valve_response_time_s: float  #: t_V >= 0, the valves' response time (to a new opening)
 
     # --- supply ---
     supply_source: SupplySource

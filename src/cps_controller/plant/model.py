@@ -103,7 +103,8 @@ class Plant:
         self.characteristic = characteristic
         self.gravity = gravity
         self.valves = ValveDynamics(
-            params.valve_hysteresis_ma, params.valve_response_time_s, params.max_current_ma
+            params.valve_hysteresis_ma, params.valve_time_constant_s, params.max_current_ma,
+            characteristic.opening_current_ma, params.valve_lag,
         )
         self.pressure_s_pa = params.supply_pa
         self.pressure_t_pa = params.tank_pa

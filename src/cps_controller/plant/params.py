@@ -26,7 +26,9 @@ class PlantParams:
     Cylinder (Table A1 of the paper): areas A_P > A_R > 0, stroke l > 0, dead volumes V0_A,
     V0_B > 0. Mechanics: moving mass m > 0, viscous damping d_v >= 0. Oil: bulk modulus E > 0.
     Valves: nominal pressure drop p_N > 0, the regularised orifice law (Gamma > 0), hysteresis
-    (full width, mA) and response time t_V (s) of :class:`~.valves.ValveDynamics`, I_max (mA).
+    (full width, mA) of :class:`~.valves.ValveDynamics`, its lag's time constant
+    tau = t_V / ``plant.valve_response_time_constants`` (s, >= 0) and what lags
+    (``valve_lag``: ``"opening"`` or ``"current"``), I_max (mA).
     Supply and tank pressures are the nominal ones (absolute, Pa); a fault may lower the supply
     during a run (it is an input of the model, not a parameter).
     ``cavitation_pa`` is the clamp of the chamber pressures (absolute, >= 0), ``substeps`` the
@@ -52,7 +54,8 @@ class PlantParams:
     supply_pa: float
     tank_pa: float
     valve_hysteresis_ma: float
-    valve_response_time_s: float
+    valve_time_constant_s: float
+    valve_lag: str
     max_current_ma: float
 
 
@@ -79,6 +82,9 @@ def plant_params(cfg: CpsConfig) -> PlantParams:
         # Nominal supply, the valves' dynamics (valves.ValveDynamics) and their current range.
         supply_pa=cfg.supply.supply_pressure_pa, tank_pa=cfg.supply.tank_pressure_pa,
         valve_hysteresis_ma=plant.valve_hysteresis_ma,
-        valve_response_time_s=cfg.valves.response_time_s,
+        # t_V is a response time (Table A1a): a first-order lag reaches 95 % of a step in
+        # three time constants (plant.valve_response_time_constants, default 3).
+        valve_time_constant_s=cfg.valves.response_time_s / plant.valve_response_time_constants,
+        valve_lag=plant.valve_lag,
         max_current_ma=cfg.valves.max_current_ma,
     )
