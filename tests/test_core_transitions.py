@@ -44,14 +44,55 @@ def test_braking_state_left_for_rapid_mode_once_its_valve_saturates() -> None:
 
 
 def test_force_noise_around_f0_does_not_toggle_with_management() -> None:
-    """F jittering around F_0 by less than the hysteresis keeps one state; unmanaged toggles."""
-    forces = [F_0 + (300.0 if k % 2 else -300.0) for k in range(200)]
+    """F jittering about F_0 past the loss band but by less than loss + hysteresis keeps one
+    state with management; without it (no hysteresis, no dwell) it toggles every cycle."""
+    v_d = run(make_controller(unmanaged()), [good_inputs(0, -50.0)])[0].outputs.velocity_desired_m_s
+    loss_n = make_controller(unmanaged()).transitions.loss_n(v_d)
+    jitter_n = loss_n + 300.0  # past the loss-aware limit, 700 N short of limit + hysteresis
+    assert jitter_n < loss_n + make_controller(managed()).transitions.hysteresis_n
+    forces = [F_0 + (jitter_n if k % 2 else -jitter_n) for k in range(200)]
     seq = [good_inputs(k, -50.0, f) for k, f in enumerate(forces)]
     managed_states = {r.outputs.state for r in run(make_controller(managed()), seq)}
     unmanaged_states = [r.outputs.state for r in run(make_controller(unmanaged()), seq)]
     assert len(managed_states) == 1
     changes = sum(a is not b for a, b in itertools.pairwise(unmanaged_states))
     assert changes > 100
+
+
+def test_without_management_force_inside_the_loss_band_does_not_switch() -> None:
+    """Off, the limits stay loss-aware (the paper's Table 1 for valves that lose force): F
+    jittering about F_0 by less than loss(v_d) keeps the driving state, no switching."""
+    v_d = run(make_controller(unmanaged()), [good_inputs(0, -50.0)])[0].outputs.velocity_desired_m_s
+    jitter_n = 0.8 * make_controller(unmanaged()).transitions.loss_n(v_d)
+    assert jitter_n > 200.0  # a jitter plain Table 1 on F_0 would follow every cycle
+    forces = [F_0 + (jitter_n if k % 2 else -jitter_n) for k in range(200)]
+    seq = [good_inputs(k, -50.0, f) for k, f in enumerate(forces)]
+    states = [r.outputs.state for r in run(make_controller(unmanaged()), seq)]
+    assert set(states[1:]) == {S.III}
+
+
+def test_without_management_hysteresis_dwell_window_and_ramp_are_zero() -> None:
+    """transitions.enabled = false turns off exactly our anti-toggling measures: no hysteresis,
+    no dwell, no cross-over window, no ramp; the loss coefficient is the managed one."""
+    off = make_controller(unmanaged()).transitions
+    on = make_controller(managed()).transitions
+    assert (off.hysteresis_n, off.dwell_cycles, off.crossover_cycles, off.ramp_cycles) == (
+        0.0, 0, 0, 0)
+    assert min(on.hysteresis_n, on.dwell_cycles, on.crossover_cycles, on.ramp_cycles) > 0
+    assert off.loss_coeff_n_s2_m2 == on.loss_coeff_n_s2_m2 > 0.0
+
+
+def test_without_management_a_saturated_braking_valve_hands_over_at_once() -> None:
+    """Unloaded extension off: IV is left for I_R in the cycle after its valve saturates (the
+    saturation exit stays, without the dwell that delays it with management)."""
+    ctrl = make_controller(unmanaged())
+    seq = [good_inputs(k, 50.0, F_0 - 2000.0) for k in range(5)]
+    seq += [good_inputs(k, 50.0, F_0 - 5.0) for k in range(5, 40)]
+    states = [r.outputs.state for r in run(ctrl, seq)]
+    assert states[0] is S.IV
+    first = states.index(S.I_R)
+    assert first < make_controller(managed()).transitions.dwell_cycles
+    assert all(s is S.I_R for s in states[first:])
 
 
 def test_minimum_dwell_delays_a_change_between_moving_states() -> None:

@@ -364,10 +364,18 @@ class FaultsConfig(_Model):
 class TransitionsConfig(_Model):
     """Transition management against pressure transients and toggling (Sec. 3.3).
 
-    ``enabled = false`` reproduces the paper's unmanaged switching.
+    ``enabled = false`` is the paper without our transition management: Table 1's switching
+    on the measured force with the loss-aware limits and the exit of a saturated braking
+    state (what keeps the paper's 50 kg runs, Figs. 4 and 5, clean), and none of our measures
+    against toggling: the force hysteresis, the minimum dwell, the cross-over window and the
+    metering ramp are all 0 whatever they are set to here. With 500 kg that toggles (Fig. 6a).
+    See docs/transitions.md.
     """
 
-    enabled: bool = True
+    enabled: bool = Field(
+        default=True,
+        description="false: loss-aware Table 1 only, no hysteresis, dwell, cross-over or ramp",
+    )
     rapid_mode_enabled: bool = True
     force_hysteresis_kn: float = Field(default=1.0, ge=0, le=1000)
     min_dwell_ms: float = Field(

@@ -3,8 +3,12 @@
 The paper's switching (Sec. 3.3) changes state the moment F crosses a band limit and swaps the
 valves of a chamber in one step. That gives pressure transients (velocity spikes) at every change
 and, with inertia and valve lag, toggling between a braking and a driving state (Fig. 6a).
-With ``transitions.enabled`` this module adds five measures; with it off the core switches
-exactly as the paper does (plain Table 1 each cycle, valves swapped in one cycle, no ramp):
+With ``transitions.enabled`` this module adds five measures. With it off the core switches as
+the paper does without transition management: measures 1 and 2 stay (they are what Table 1
+means for a drive whose fully open valves lose force, and what lets a braking state reach
+v_d at all; without them the paper's own 50 kg runs, Figs. 4 and 5, would toggle, which they
+do not), measures 3 to 5 - our anti-toggling - are off: no hysteresis, no dwell, valves
+swapped in one cycle, no metering ramp. That is what toggles at 500 kg (Fig. 6a).
 
 1. Loss-aware driving/braking limit. A braking state (IV extending, II retracting) moves the
    drive with both chambers on the tank line, so it can only reach v_d if the load overcomes the
@@ -61,14 +65,14 @@ S = ControlState
 # By state value: a tuple index, no hashing.
 _EXTENDING: Final = tuple(s in (S.I_R, S.I_F, S.IV) for s in S)
 _DRIVING: Final = tuple(s in (S.I_R, S.I_F, S.III) for s in S)
-_BRAKING: Final = tuple(s in (S.II, S.IV) for s in S)
 
 
 class TransitionManager:
     """State selection with hysteresis and dwell, and the window/ramp lengths. Real-time safe.
 
-    Reads ``params``' transition-management section (all lengths 0 and no hysteresis when it
-    is off), A_P, A_R and p_N; Q_full is ``characteristic``'s flow at I_max and p_N.
+    Reads ``params``' transition-management section (when it is off: hysteresis, dwell,
+    cross-over window and ramp all 0, the loss-aware limits and the saturation exit kept),
+    A_P, A_R and p_N; Q_full is ``characteristic``'s flow at I_max and p_N.
     """
 
     __slots__ = (
@@ -95,7 +99,7 @@ class TransitionManager:
         a_r = params.rod_area_m2
         p_n = params.nominal_pressure_drop_pa
         q_full = characteristic.flow_m3_s(characteristic.max_current_ma, p_n)
-        if enabled and q_full > 0.0 and math.isfinite(q_full):
+        if q_full > 0.0 and math.isfinite(q_full):
             self.loss_coeff_n_s2_m2 = p_n * (a_p**3 + a_r**3) / (q_full * q_full)
         else:
             self.loss_coeff_n_s2_m2 = 0.0
@@ -127,15 +131,9 @@ class TransitionManager:
             return table1_state(extend, force_n, bands, self.rapid)
         if _EXTENDING[previous] != extend:
             return STATE_O
-        if not self.enabled:
-            # The paper's unmanaged switching: Table 1 on the measured F every cycle, plus the
-            # one exit a braking state needs to reach speed at all (observation 1 in
-            # docs/transitions.md): a saturated braking valve hands over to the driving state.
-            # Without hysteresis or dwell this is what toggles in Fig. 6a.
-            if _BRAKING[previous] and (saturated or no_pressure_drop):
-                return table1_state(extend, bands.f0_n + 1.0 if extend else bands.f0_n - 1.0,
-                                    bands, self.rapid)
-            return table1_state(extend, force_n, bands, self.rapid)
+        # Off (not self.enabled) the same rule runs with h = 0 and no dwell: the paper's
+        # switching on the loss-aware limits, which toggles only once inertia swings the
+        # measured F past them (Fig. 6a, 500 kg; docs/transitions.md).
         if dwell_cycles + 1 < self.dwell_cycles:  # cycles already spent, entry included
             return previous
         loss = self.loss_coeff_n_s2_m2 * velocity_m_s * velocity_m_s
