@@ -16,6 +16,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 import physics_report as pr
+import quoted_figures as qf
 from cps_controller.cli.main import main
 
 #: Median |v - v_d| over the cycles with v_d != 0, whole run (mm/s). Measured: compressive 1.8,
@@ -125,7 +126,7 @@ def test_management_off_is_management_on_with_every_measure_at_zero() -> None:
 
 def test_why_500_kg_toggles_and_50_kg_does_not() -> None:
     """After IV -> I_R the inertia force m*a pulls the measured F below the loss-aware limit
-    F_0 - loss(v_d) (-2.8 kN) with 500 kg (-4.7 kN), not with 50 kg (-1.3 kN)."""
+    F_0 - loss(v_d) (-2.8 kN) with 500 kg (-4.7 kN), not with 50 kg (-1.25 kN)."""
     light = pr.rapid_mode_force(pr.run("inertia_unmanaged", ("plant.mass_kg=50",)))
     heavy = pr.rapid_mode_force(pr.run("inertia_unmanaged"))
     assert light["min_force_in_i_r_kn"] > light["loss_aware_limit_kn"]
@@ -185,3 +186,46 @@ def test_bad_valve_reading_exits_2_naming_the_field(
     message naming the field."""
     assert main(["simulate", "compressive", "--no-figure", "--set", setting]) == 2
     assert setting.split("=")[0].split(".")[1] in capsys.readouterr().err
+
+
+def test_quoted_figures_are_formatted_as_the_doc_writes_them() -> None:
+    """tools/quoted_figures.py writes U+2212 for negatives, "+" for signed positives, a space
+    every three digits from four digits on, and the decimals asked for."""
+    assert qf.fmt(-253.4) == "\u2212253"
+    assert qf.fmt(160.2, signed=True) == "+160"
+    assert qf.fmt(26743.2) == "26 743" and qf.fmt(926.0) == "926"
+    assert qf.fmt(0.5156, 3) == "0.516" and qf.fmt(-0.04, 1) == "0.0"
+
+
+def test_a_quoted_figure_that_differs_or_is_unknown_is_reported() -> None:
+    """The check names each quoted figure whose text is not the code's value, and each key the
+    code does not know; rewriting puts the code's value in and leaves unknown keys alone."""
+    text = "a 1.5<!--q:x--> b \u22122 300<!--q:y--> c 7<!--q:z-->"
+    assert qf.quoted(text) == [("x", "1.5"), ("y", "\u22122 300"), ("z", "7")]
+    problems = qf.differences(text, {"x": "1.5", "y": "\u22122 301"})
+    assert len(problems) == 2 and problems[0].startswith("y:") and problems[1].startswith("z:")
+    fixed = qf.rewrite(text, {"x": "1.5", "y": "\u22122 301"})
+    assert qf.differences(fixed, {"x": "1.5", "y": "\u22122 301", "z": "7"}) == []
+
+
+def test_quoted_figures_check_of_a_missing_doc_exits_2(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """tools/quoted_figures.py --check on a doc that does not exist is bad input: exit 2 naming
+    the file (checked on a stubbed figure set, so no simulation runs)."""
+    missing = tmp_path / "nothing.md"
+    original = qf.PARTS
+    qf.PARTS = ()
+    try:
+        assert qf.main(["--check", "--doc", str(missing)]) == 2
+    finally:
+        qf.PARTS = original
+    assert "nothing.md" in capsys.readouterr().err
+
+
+def test_the_figures_docs_validation_md_quotes_match_the_code() -> None:
+    """Every figure docs/validation.md quotes with a key equals what tools/quoted_figures.py
+    computes from the current code at the doc's rounding (the runs are those of the tests
+    above, cached per process, plus the readings of t_V and the old reading's switching)."""
+    text = qf.DOC.read_text(encoding="utf-8")
+    assert len(qf.quoted(text)) >= 150
+    assert qf.differences(text, qf.figures()) == []
