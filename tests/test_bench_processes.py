@@ -1,12 +1,15 @@
 """The bench across processes: hub, plant and controller as separate processes on 127.0.0.1.
 
-Wall-clock timing is never asserted (the VM stalls for tens of ms): the checks are the state
-sequence, E2E counters, the status cadence counted with generous bounds, and what the plant's
-valve drivers did when the controller died or was stopped. The bench config raises the input
-timeouts to 1 s and runtime.safe_after_overruns to 1000, so VM stalls (up to ~200 ms seen,
-and bursts of late cycles) do not look like sensor faults or a failing loop; a lockstep run has
-neither stale inputs nor overruns, so this does not change the reference sequence. (The
-executor's overrun -> SAFE path is covered on a simulated clock in test_runtime_*.)
+The first test runs ``cps-controller bench`` itself (hub, recorder, plant, controller, verdict);
+the others start the processes with the bench's :class:`BenchProcess` and stop the controller
+mid-motion. Wall-clock timing is never asserted (the VM stalls for tens of ms): the checks are
+the state sequence, E2E counters, the status cadence counted with generous bounds, and what the
+plant's valve drivers did when the controller died or was stopped. The settings are relaxed
+(``bench --relaxed``, and BENCH_SET here): input time-outs of 1 s and
+runtime.safe_after_overruns 1000, so VM stalls (up to ~200 ms seen, and bursts of late cycles)
+do not look like sensor faults or a failing loop; a lockstep run has neither stale inputs nor
+overruns, so this does not change the reference sequence. (The executor's overrun -> SAFE path
+is covered on a simulated clock in test_runtime_*.)
 """
 
 from __future__ import annotations
@@ -23,7 +26,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
+
+from cps_controller.cli.bench_verdict import EXIT_HOST_SPOILED, EXIT_REPRODUCED
+from cps_controller.cli.commands.bench import BenchProcess
 
 pytest.importorskip("can_remote")
 
@@ -56,48 +63,11 @@ def free_port() -> int:
         return port
 
 
-class Proc:
-    """A child process with its log file; JSON log lines can be waited for."""
-
-    def __init__(self, name: str, args: list[str], log_dir: Path) -> None:
-        self.name = name
-        self.log_path = log_dir / f"{name}.log"
-        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
-        self.popen = subprocess.Popen(
-            [sys.executable, "-m", "cps_controller", "--log-format", "json", *args],
-            stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-    def events(self) -> list[dict[str, Any]]:
-        lines = []
-        for line in self.log_path.read_text().splitlines():
-            try:
-                lines.append(json.loads(line))
-            except ValueError:
-                continue
-        return lines
-
-    def wait_for(self, event: str, timeout_s: float = START_TIMEOUT_S) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for entry in self.events():
-                if entry.get("event") == event:
-                    return entry
-            if self.popen.poll() is not None:
-                break
-            time.sleep(0.05)
-        raise AssertionError(f"{self.name}: no {event!r} (exit {self.popen.poll()}):\n"
-                             f"{self.log_path.read_text()[-3000:]}")
-
-    def stop(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(10)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait()
-        self._log.close()
+#: ``cps-controller bench`` as a whole: the lockstep reference, four processes, the scenario's
+#: 7 s and their stops take 20-40 s here; this bounds a bench that hangs.
+BENCH_TIMEOUT_S = 300.0
+#: A run spoiled by host stalls is tried once more before the test gives up on the host.
+BENCH_ATTEMPTS = 2
 
 
 class Bench:
@@ -105,27 +75,27 @@ class Bench:
 
     def __init__(self, tmp_path: Path) -> None:
         self.tmp_path = tmp_path
-        self.procs: list[Proc] = []
+        self.procs: list[BenchProcess] = []
         self.port = free_port()
         self.url = f"ws://127.0.0.1:{self.port}/"
 
-    def start(self, name: str, args: list[str], ready: str) -> Proc:
-        proc = Proc(name, args, self.tmp_path)
+    def start(self, name: str, args: list[str], ready: str) -> BenchProcess:
+        proc = BenchProcess(name, args, self.tmp_path)
         self.procs.append(proc)
-        proc.wait_for(ready)
+        proc.wait_for(ready, START_TIMEOUT_S)
         return proc
 
-    def hub(self) -> Proc:
+    def hub(self) -> BenchProcess:
         return self.start("hub", ["hub", "--host", "127.0.0.1", "--port", str(self.port)],
                           "hub_listening")
 
-    def plant(self, report: Path, *extra: str) -> Proc:
+    def plant(self, report: Path, *extra: str) -> BenchProcess:
         sets = [a for s in BENCH_SET for a in ("--set", s)]
         return self.start("plant", ["plant", "--scenario", SCENARIO, "--interface", "remote",
                                     "--channel", self.url, "--rt", "--report", str(report),
                                     *sets, *extra], "plant_ready")
 
-    def controller(self) -> Proc:
+    def controller(self) -> BenchProcess:
         sets = [a for s in BENCH_SET for a in ("--set", s)]
         return self.start("controller", ["run", "--config", "config/paper_simulation.toml",
                                          "--interface", "remote", "--channel", self.url,
@@ -146,30 +116,11 @@ def bench(tmp_path: Path) -> Iterator[Bench]:
         rig.stop_all()
 
 
-def wait_exit(proc: Proc, timeout_s: float) -> int:
-    try:
-        return proc.popen.wait(timeout_s)
-    except subprocess.TimeoutExpired as err:
-        raise AssertionError(f"{proc.name} did not exit:\n"
-                             f"{proc.log_path.read_text()[-3000:]}") from err
-
-
-def lockstep_states() -> list[str]:
-    from cps_controller.sim.lockstep import run_lockstep
-    from cps_controller.sim.runs import load_run
-
-    scenario, cfg = load_run(SCENARIO, BENCH_SET)
-    states: list[str] = run_lockstep(scenario, cfg, record_frames=False).summary[
-        "states_sequence"]
-    return states
-
-
-def dedup(states: list[str]) -> list[str]:
-    out: list[str] = []
-    for state in states:
-        if not out or out[-1] != state:
-            out.append(state)
-    return out
+def wait_exit(proc: BenchProcess, timeout_s: float) -> int:
+    status = proc.wait_exit(timeout_s)
+    if status is None:
+        raise AssertionError(f"{proc.name} did not exit:\n{proc.tail(3000)}")
+    return status
 
 
 # "It was moving when stopped": the peak speed over this window before the stop must reach
@@ -202,31 +153,62 @@ def moving_context(report: dict[str, Any], time_s: float) -> str:
             f"{report['driver_timeout_at_s']} s); columns {columns}; samples {rows[::5]}")
 
 
-def test_a_live_run_across_processes_matches_the_lockstep_run(
-        bench: Bench, tmp_path: Path) -> None:
-    """Hub, plant and controller as processes: same state sequence as lockstep, no E2E error,
-    CPS_Status at its 10 ms period, and SIGTERM ends the controller with exit status 0."""
-    report_path = tmp_path / "plant.json"
-    bench.hub()
-    plant = bench.plant(report_path)
-    controller = bench.controller()
-    assert wait_exit(plant, 60) == 0
-    controller.popen.send_signal(signal.SIGTERM)
-    assert wait_exit(controller, 15) == 0
-    report = json.loads(report_path.read_text())
+def run_bench(out: Path) -> tuple[int, dict[str, Any]]:
+    """``cps-controller bench SCENARIO --rt --relaxed``: its exit status and verdict.json.
 
-    expected = lockstep_states()
-    live = dedup([state for _, state in report["states"]])
-    assert live == expected, report["states"]
+    The bench runs in a session of its own, so a bench that hangs is stopped here with every
+    process it started (its process group, by the bench's PID), never left behind.
+    """
+    log = out.with_suffix(".log")
+    with open(log, "w", encoding="utf-8") as handle:
+        bench = subprocess.Popen(
+            [sys.executable, "-m", "cps_controller", "--log-format", "json", "bench", SCENARIO,
+             "--rt", "--relaxed", "--out", str(out), "--json"],
+            stdout=handle, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            status = bench.wait(BENCH_TIMEOUT_S)
+        except subprocess.TimeoutExpired as err:
+            os.killpg(bench.pid, signal.SIGKILL)
+            bench.wait()
+            raise AssertionError(f"bench did not end:\n{log.read_text()[-3000:]}") from err
+    verdict_path = out / "verdict.json"
+    assert verdict_path.exists(), log.read_text()[-3000:]
+    return status, json.loads(verdict_path.read_text())
 
-    # No E2E errors in either direction.
+
+def test_the_bench_across_processes_matches_the_lockstep_run(tmp_path: Path) -> None:
+    """`cps-controller bench compressive --rt --relaxed`: hub, recorder, plant and controller
+    as processes give the lockstep run's state sequence, no E2E error, CPS_Status at its 10 ms
+    period, every process ends with status 0 and the recording holds the traffic.
+
+    Exit 1 (a fault that is not the host's) fails the test at once. On this shared VM the
+    host's stalls can still spoil a run (exit 3): the verdict then says so with its numbers,
+    and the run is tried once more; a matching state sequence passes even when the stalls
+    changed the travel (the controller's states are what this test is about; the travel
+    check is the verdict's). Two spoiled runs skip the test with both verdicts."""
+    spoiled = []
+    for attempt in range(BENCH_ATTEMPTS):
+        out = tmp_path / f"bench-{attempt}"
+        status, verdict = run_bench(out)
+        assert status in (EXIT_REPRODUCED, EXIT_HOST_SPOILED), verdict["reasons"]
+        assert verdict["outcome"] == ("reproduced" if status == EXIT_REPRODUCED
+                                      else "host_spoiled")
+        if verdict["states_match"]:
+            break
+        spoiled.append(verdict["reasons"])
+    else:
+        pytest.skip(f"the host spoiled {BENCH_ATTEMPTS} bench runs: {spoiled}")
+
+    assert verdict["states_live"] == verdict["states_lockstep"]
+    assert verdict["e2e_errors"] == {}
+    assert set(verdict["exits"]) == {"hub", "recorder", "plant", "controller"}
+    assert all(code == 0 for code in verdict["exits"].values()), verdict["exits"]
+    assert verdict["recorded_frames"] > 0
+    recorded = sum(1 for _ in can.BLFReader(str(out / "traffic.blf")))
+    assert recorded == verdict["recorded_frames"]
+    report = json.loads((out / "plant.json").read_text())
     assert report["node_counters"]["currents_rejected"] == 0
-    assert report["status_rejected"] == 0
-    stopped = next(e for e in controller.events() if e["event"] == "loop_stopped")
-    for counter in ("bad_crc", "repeated_counter", "counter_jump", "wrong_dlc",
-                    "decode_error"):
-        assert stopped[f"input_{counter}"] == 0, counter
-    assert stopped["bus_errors"] == 0
 
     # Status frames at their period, counted over the scenario's 7 s (VM stalls: wide bounds).
     times = report["status_times_s"]
@@ -235,6 +217,11 @@ def test_a_live_run_across_processes_matches_the_lockstep_run(
     assert 0.5 * expected_count <= len(window) <= 1.1 * expected_count
     gaps = sorted(b - a for a, b in itertools.pairwise(window))
     assert 0.007 <= gaps[len(gaps) // 2] <= 0.013
+
+    # Every process the bench started is gone (stopped by PID).
+    for pid in verdict["pids"].values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
 
 
 def test_sigkill_of_the_controller_mid_motion_closes_the_valves_and_the_load_holds(

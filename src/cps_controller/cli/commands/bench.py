@@ -1,0 +1,335 @@
+"""``cps-controller bench SCENARIO``: hub, recorder, plant and controller as separate processes,
+then a verdict against the lockstep run of the same scenario.
+
+Without ``--interface`` the bench starts a hub on 127.0.0.1 (a free port) and every process
+talks ``--interface remote`` through it; with ``--interface remote --channel ws://...`` it uses
+that hub, with ``--interface socketcan --channel vcan0`` the kernel's bus (no hub). It starts
+the recorder (every frame into ``OUT/traffic.blf``), the plant (``plant --report``) and the
+controller (``run``), waits for the scenario to end, stops every process it started by PID
+(SIGTERM, SIGKILL after a grace period), and judges (:mod:`cps_controller.cli.bench_verdict`).
+
+Exit status: 0 reproduced, 1 failed (E2E or bus errors, a process failed, a state sequence no
+stall explains), 2 bad input or a process that could not start, 3 spoiled by host stalls (the
+numbers and the settings that make it reproduce are printed; ``--rt --relaxed`` on a loaded
+host). OUT holds each process's JSON log, ``plant.json``, ``traffic.blf`` and ``verdict.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from cps_controller.cli.bench_verdict import RELAXED_SETTINGS
+from cps_controller.errors import BusUnavailableError, ConfigError, CpsError
+
+#: How long a process may take to log its ready line (s): imports alone take seconds on a
+#: loaded VM, and much longer in the emulated vcan guest.
+START_TIMEOUT_S = 60.0
+#: SIGTERM first; a process still running this long after (s) gets SIGKILL.
+STOP_GRACE_S = 10.0
+#: The plant waits for the controller's first frame, then runs the scenario; beyond its
+#: duration it gets this long (s) to finish before the bench gives up on it.
+PLANT_GRACE_S = 60.0
+POLL_S = 0.05
+
+
+class BenchProcess:
+    """One child process of the bench with its JSON log file; stopped by PID, never by name.
+
+    ``argv`` is run as ``python -m MODULE ARGV`` (the ``cps-controller`` command by default)
+    with the log going to ``log_dir/NAME.log``.
+    """
+
+    def __init__(self, name: str, argv: Sequence[str], log_dir: Path,
+                 module: str = "cps_controller", log_format: bool = True) -> None:
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log: TextIO = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 - stop()
+        prefix = ["--log-format", "json"] if log_format else []
+        self.popen = subprocess.Popen(
+            [sys.executable, "-m", module, *prefix, *argv],
+            stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.exit_status: int | None = None
+        self.killed = False
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def events(self) -> list[dict[str, Any]]:
+        """The JSON log lines written so far (other lines skipped)."""
+        entries = []
+        for line in self.log_path.read_text(encoding="utf-8", errors="replace").splitlines():
+            try:
+                entry = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(entry, dict):
+                entries.append(entry)
+        return entries
+
+    def event(self, name: str) -> dict[str, Any] | None:
+        """The last log line of event ``name``, or None."""
+        found = [e for e in self.events() if e.get("event") == name]
+        return found[-1] if found else None
+
+    def tail(self, chars: int = 2000) -> str:
+        return self.log_path.read_text(encoding="utf-8", errors="replace")[-chars:]
+
+    def wait_for(self, event: str, timeout_s: float = START_TIMEOUT_S) -> dict[str, Any]:
+        """The first log line of ``event``; BusUnavailableError when the process ends or the
+        time runs out first (with the log's tail)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for entry in self.events():
+                if entry.get("event") == event:
+                    return entry
+            if self.popen.poll() is not None or time.monotonic() > deadline:
+                status = self.popen.poll()
+                why = (f"exited with status {status}" if status is not None
+                       else f"no {event!r} within {timeout_s:g} s")
+                raise BusUnavailableError(
+                    f"bench: {self.name} (pid {self.pid}) {why}; its log "
+                    f"({self.log_path}) ends:\n{self.tail()}")
+            time.sleep(POLL_S)
+
+    def wait_exit(self, timeout_s: float) -> int | None:
+        """The exit status, or None if still running after ``timeout_s``."""
+        try:
+            self.exit_status = self.popen.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+        return self.exit_status
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> int | None:
+        """SIGTERM, then SIGKILL after ``grace_s``; the exit status (None if it was killed)."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            if self.wait_exit(grace_s) is None:
+                self.popen.kill()
+                self.popen.wait()
+                self.killed = True
+        if not self.killed:
+            self.exit_status = self.popen.returncode
+        if not self._log.closed:
+            self._log.close()
+        return None if self.killed else self.exit_status
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "bench",
+        help="run a scenario across processes (hub, plant, controller, recorder) and judge it",
+        description=(
+            "Start a hub (unless --interface/--channel name a bus), a recorder, the plant and "
+            "the controller as separate processes; run SCENARIO; stop them all; compare the "
+            "controller's state sequence with the lockstep run of the same scenario. "
+            "Exit 0 reproduced, 1 failed, 2 bad input or a process did not start, "
+            "3 spoiled by host stalls (on a loaded host use --rt --relaxed)."),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="relaxed settings (--relaxed): " + ", ".join(RELAXED_SETTINGS),
+    )
+    parser.add_argument("scenario", help="scenario name (compressive, tensile, ...) or file")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="parameter file instead of the scenario's own")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override a value in plant, controller and "
+                        "the lockstep reference alike (scenario.KEY for the scenario file)")
+    parser.add_argument("--interface", help="python-can interface (default: remote through a "
+                        "hub the bench starts on 127.0.0.1)")
+    parser.add_argument("--channel", help="channel, e.g. vcan0 or ws://127.0.0.1:54701/")
+    parser.add_argument("--rt", action="store_true",
+                        help="the plant applies the real-time measures too (run always does)")
+    parser.add_argument("--relaxed", action="store_true",
+                        help="long input time-outs, no SAFE on overruns, no plausibility checks "
+                        "(for a loaded host; the lockstep reference gets them too)")
+    parser.add_argument("--no-record", dest="record", action="store_false",
+                        help="no recorder process (one process less on a small host)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default runs/bench-SCENARIO)")
+    parser.add_argument("--json", action="store_true", help="print the verdict as JSON")
+    parser.set_defaults(func=run)
+
+
+def bus_choice(interface: str | None, channel: str | None) -> tuple[str, str | None]:
+    """(interface, channel); channel None means: start a hub and use its URL."""
+    if interface is None and channel is None:
+        return "remote", None
+    if interface is None:
+        raise ConfigError("bench: --channel needs --interface (remote or socketcan)")
+    if interface.strip().lower() == "virtual":
+        raise ConfigError("bench: interface 'virtual' is in-process only and cannot connect "
+                          "processes; leave --interface out (a hub) or use socketcan")
+    if channel is None:
+        if interface.strip().lower() == "remote":
+            return "remote", None
+        raise ConfigError(f"bench: --interface {interface} needs --channel (e.g. vcan0)")
+    return interface, channel
+
+
+class Bench:
+    """The processes of one bench run, started in order and stopped in reverse, by PID."""
+
+    def __init__(self, out_dir: Path) -> None:
+        self.out_dir = out_dir
+        self.procs: dict[str, BenchProcess] = {}
+        self.exits: dict[str, int | None] = {}
+
+    def start(self, name: str, argv: Sequence[str], ready: str, **kwargs: Any) -> BenchProcess:
+        proc = BenchProcess(name, argv, self.out_dir, **kwargs)
+        self.procs[name] = proc
+        proc.wait_for(ready)
+        return proc
+
+    def stop(self, name: str) -> None:
+        proc = self.procs.get(name)
+        if proc is not None and name not in self.exits:
+            self.exits[name] = proc.stop()
+
+    def stop_all(self) -> None:
+        for name in reversed(list(self.procs)):
+            self.stop(name)
+
+
+def _set_args(flag: str, values: Sequence[str]) -> list[str]:
+    return [a for value in values for a in (flag, value)]
+
+
+def lockstep_reference(scenario_ref: str, overrides: list[str],
+                       config: Path | None) -> dict[str, Any]:
+    """The lockstep run's summary for the same scenario and settings (raises CpsError)."""
+    from cps_controller.sim.lockstep import run_lockstep
+    from cps_controller.sim.runs import load_run
+
+    scenario, cfg = load_run(scenario_ref, overrides, config)
+    summary: dict[str, Any] = run_lockstep(scenario, cfg, record_frames=False).summary
+    return summary
+
+
+def _timestamp_s(entry: dict[str, Any]) -> float | None:
+    """A JSON log line's ISO timestamp as POSIX seconds (None if absent or unreadable)."""
+    from datetime import datetime
+
+    try:
+        return datetime.fromisoformat(str(entry["timestamp"]).replace("Z", "+00:00")).timestamp()
+    except (KeyError, ValueError):
+        return None
+
+
+def scenario_faults(events: list[dict[str, Any]], started: dict[str, Any] | None,
+                    duration_s: float | None) -> list[tuple[str, int]]:
+    """The controller's ``fault_raised`` events (name, cycle) up to the plant's scenario end.
+
+    After the plant stops, the controller runs on until the bench stops it and its inputs go
+    stale: those faults are not the scenario's. The end is the plant's ``scenario_started``
+    log time plus the scenario time it reached (both processes' logs use the host's clock).
+    """
+    start_s = None if started is None else _timestamp_s(started)
+    end_s = None if start_s is None or duration_s is None else start_s + float(duration_s)
+    faults = []
+    for entry in events:
+        if entry.get("event") != "fault_raised":
+            continue
+        at_s = _timestamp_s(entry)
+        if end_s is not None and at_s is not None and at_s > end_s:
+            continue
+        faults.append((str(entry.get("fault")), int(entry.get("cycle", -1))))
+    return faults
+
+
+def run(args: argparse.Namespace) -> int:
+    from cps_controller.cli.bench_verdict import BenchFacts, judge
+    from cps_controller.files import make_folder
+    from cps_controller.sim.runs import load_run, split_overrides
+
+    overrides = list(args.overrides) + (list(RELAXED_SETTINGS) if args.relaxed else [])
+    scenario, _cfg = load_run(args.scenario, overrides, args.config)  # bad input: exit 2 now
+    interface, channel = bus_choice(args.interface, args.channel)
+    if interface == "remote":
+        try:
+            import can_remote  # noqa: F401 - fail before any process starts
+        except ImportError as err:
+            raise BusUnavailableError("bench over a hub needs python-can-remote: install "
+                                      "cps-controller[bench]") from err
+    out_dir = args.out if args.out is not None else Path("runs") / f"bench-{scenario.name}"
+    make_folder(out_dir)
+    out_dir = out_dir.resolve()
+    scenario_part, config_part = split_overrides(overrides)
+    config_path = (args.config.resolve() if args.config is not None
+                   else scenario.config_path)
+    controller_sets = [*scenario.overrides, *config_part]
+
+    print(f"bench {scenario.name}: lockstep reference ...", file=sys.stderr, flush=True)
+    reference = lockstep_reference(args.scenario, overrides, args.config)
+
+    bench = Bench(out_dir)
+    report_path = out_dir / "plant.json"
+    report_path.unlink(missing_ok=True)  # never judge a report of an earlier run
+    try:
+        if channel is None:
+            hub = bench.start("hub", ["hub", "--host", "127.0.0.1", "--port", "0"],
+                              "hub_listening")
+            channel = str(hub.wait_for("hub_listening")["url"])
+        bus = ["--interface", interface, "--channel", channel]
+        print(f"bench {scenario.name}: bus {interface} {channel}", file=sys.stderr, flush=True)
+        if args.record:
+            bench.start("recorder", [*bus, "--out", str(out_dir / "traffic.blf")],
+                        "recorder_ready", module="cps_controller.cli.recorder",
+                        log_format=False)
+        plant_argv = ["plant", "--scenario", str(scenario.source_path), *bus,
+                      "--report", str(report_path), *_set_args("--set", config_part),
+                      *_set_args("--scenario-set", scenario_part)]
+        if args.config is not None:
+            plant_argv += ["--config", str(config_path)]
+        if args.rt:
+            plant_argv.append("--rt")
+        plant = bench.start("plant", plant_argv, "plant_ready")
+        controller = bench.start(
+            "controller", ["run", "--config", str(config_path), *bus,
+                           *_set_args("--set", controller_sets)], "loop_started")
+        print(f"bench {scenario.name}: running {scenario.duration_s:g} s (plant pid "
+              f"{plant.pid}, controller pid {controller.pid}) ...", file=sys.stderr, flush=True)
+        bench.exits["plant"] = plant.wait_exit(scenario.duration_s + PLANT_GRACE_S)
+    finally:
+        bench.stop_all()
+
+    plant_report = (json.loads(report_path.read_text(encoding="utf-8"))
+                    if report_path.exists() else {})
+    controller = bench.procs["controller"]
+    faults = scenario_faults(controller.events(), bench.procs["plant"].event("scenario_started"),
+                             plant_report.get("duration_s"))
+    facts = BenchFacts(
+        expected_states=reference["states_sequence"], expected_faults=reference["faults"],
+        expected_final_position_mm=float(reference["final_position_mm"]),
+        plant=plant_report, controller_stopped=controller.event("loop_stopped") or {},
+        controller_faults=faults, exits=dict(bench.exits), relaxed=args.relaxed,
+        plant_rt=args.rt)
+    verdict = judge(facts)
+    recorded = (bench.procs["recorder"].event("recorder_stopped")
+                if "recorder" in bench.procs else None)
+    result = {**verdict.as_dict(), "scenario": scenario.name, "interface": interface,
+              "channel": channel, "out_dir": str(out_dir),
+              "recorded_frames": None if recorded is None else recorded.get("frames"),
+              "pids": {name: proc.pid for name, proc in bench.procs.items()}}
+    try:
+        (out_dir / "verdict.json").write_text(json.dumps(result, indent=2) + "\n",
+                                              encoding="utf-8")
+    except OSError as err:
+        raise CpsError(f"{out_dir / 'verdict.json'}: cannot write: {err.strerror}") from err
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print("\n".join(verdict.lines()))
+        if recorded is not None:
+            print(f"  recorded {recorded.get('frames')} frames to {out_dir / 'traffic.blf'}")
+        print(f"  logs, plant.json and verdict.json in {out_dir}")
+    return verdict.exit_status
