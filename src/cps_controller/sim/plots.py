@@ -1,12 +1,17 @@
-"""Figures like the paper's (Figs. 4-6, 9): panels over time from a simulation's time series.
+"""Figures like the paper's (Figs. 4-6, 9): panels over time, drawn from plain series.
 
-Needs the ``plots`` extra (matplotlib). The series are plain lists keyed as in
-:data:`cps_controller.sim.report.SERIES_KEYS`; this module never runs a simulation.
+Needs the ``plots`` extra (matplotlib). A figure is a list of :class:`Panel`, each a list of
+:class:`Trace` (one line or state step each); :func:`draw_figure` renders any such list, so
+``simulate``'s figure (:func:`simulation_panels`, series keyed as in
+:data:`cps_controller.sim.report.SERIES_KEYS`) and ``plot``'s figure of a recorded or replayed
+log (cps_controller.cli.commands.plot) share one drawing path and look alike. This module never
+runs a simulation or reads a log.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from cps_controller.core.types import ControlState
@@ -14,64 +19,101 @@ from cps_controller.core.types import ControlState
 STATE_NAMES = [s.name for s in ControlState]
 
 
-def write_figure(series: Mapping[str, Sequence[float]], path: Path, title: str) -> None:
-    """Write a PNG with velocity, flows, openings, forces, pressures, state and energy panels."""
+@dataclass(frozen=True, slots=True)
+class Trace:
+    """One line of a panel: times (s), values (the panel's unit), a legend label, a matplotlib
+    format (``"k--"``), a line width, and ``step`` for a held value (states)."""
+
+    t_s: Sequence[float]
+    values: Sequence[float]
+    label: str
+    fmt: str = ""
+    lw: float = 1.0
+    step: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Panel:
+    """One axis: its traces, the y label with its unit, optional limits, legend placement;
+    ``states`` puts the controller's state names on the y axis."""
+
+    ylabel: str
+    traces: list[Trace] = field(default_factory=list)
+    ylim: tuple[float, float] | None = None
+    states: bool = False
+    legend_columns: int = 1
+    legend_loc: str = "upper right"
+
+
+def draw_figure(panels: Sequence[Panel], path: Path, title: str, *,
+                progress: Callable[[float], None] | None = None) -> None:
+    """Write a PNG of ``panels`` stacked over a shared time axis.
+
+    ``progress`` (if given) is called with the fraction done (0..1) after each panel and after
+    the file is written: rendering a long series takes seconds.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = series["t_s"]
-    fig, axes = plt.subplots(7, 1, figsize=(10, 16), sharex=True, constrained_layout=True)
+    steps = len(panels) + 1
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.3 * len(panels)), sharex=True,
+                             constrained_layout=True, squeeze=False)
     fig.suptitle(title)
-
-    ax = axes[0]
-    ax.plot(t, series["v_desired_mm_s"], "k--", lw=1, label="desired v_d")
-    ax.plot(t, series["v_mm_s"], "C0", lw=1, label="piston v")
-    ax.set_ylabel("velocity [mm/s]")
-    ax.legend(loc="upper right", fontsize=8)
-
-    ax = axes[1]
-    for key, label in [("q_pa_l_min", "q_PA"), ("q_at_l_min", "q_AT"),
-                       ("q_pb_l_min", "q_PB"), ("q_bt_l_min", "q_BT")]:
-        ax.plot(t, series[key], lw=1, label=label)
-    ax.set_ylabel("valve flow [l/min]")
-    ax.legend(loc="upper right", fontsize=8, ncol=4)
-
-    ax = axes[2]
-    for key, label in [("xi_pa", "V_PA"), ("xi_at", "V_AT"), ("xi_pb", "V_PB"), ("xi_bt", "V_BT")]:
-        ax.plot(t, series[key], lw=1, label=label)
-    ax.set_ylabel("opening ξ [-]")
-    ax.set_ylim(-0.05, 1.05)
-    ax.legend(loc="upper right", fontsize=8, ncol=4)
-
-    ax = axes[3]
-    ax.plot(t, series["f_load_kn"], "k", lw=1, label="external load")
-    ax.plot(t, series["f_estimated_kn"], "C1", lw=1, label="estimated F (Eq. 2)")
-    ax.set_ylabel("force [kN]")
-    ax.legend(loc="upper right", fontsize=8)
-
-    ax = axes[4]
-    for key, label in [("p_a_bar", "p_A"), ("p_b_bar", "p_B"), ("p_s_bar", "p_S"),
-                       ("p_t_bar", "p_T")]:
-        ax.plot(t, series[key], lw=1, label=label)
-    ax.set_ylabel("pressure [bar a]")
-    ax.legend(loc="upper right", fontsize=8, ncol=4)
-
-    ax = axes[5]
-    ax.step(t, series["state"], where="post", lw=1)
-    ax.set_yticks(range(len(STATE_NAMES)), STATE_NAMES)
-    ax.set_ylabel("state")
-
-    ax = axes[6]
-    ax.plot(t, series["e_cps_kj"], lw=1.2, label="CPS")
-    ax.plot(t, series["e_apv_kj"], lw=1, label="APV (4-way)")
-    ax.plot(t, series["e_reg_kj"], lw=1, label="REG (Fig. 10)")
-    ax.set_ylabel("supply energy [kJ]")
-    ax.set_xlabel("time [s]")
-    ax.legend(loc="upper left", fontsize=8)
-
-    for ax in axes:
+    for index, (panel, ax) in enumerate(zip(panels, axes[:, 0], strict=True)):
+        for trace in panel.traces:
+            if trace.step:
+                ax.step(trace.t_s, trace.values, trace.fmt, where="post", lw=trace.lw,
+                        label=trace.label)
+            else:
+                ax.plot(trace.t_s, trace.values, trace.fmt, lw=trace.lw, label=trace.label)
+        ax.set_ylabel(panel.ylabel)
+        if panel.ylim is not None:
+            ax.set_ylim(*panel.ylim)
+        if panel.states:
+            ax.set_yticks(range(len(STATE_NAMES)), STATE_NAMES)
+        if len(panel.traces) > 1 or (panel.traces and panel.states is False):
+            ax.legend(loc=panel.legend_loc, fontsize=8, ncol=panel.legend_columns)
         ax.grid(True, lw=0.3)
+        if progress is not None:
+            progress((index + 1) / steps)
+    axes[-1, 0].set_xlabel("time [s]")
     fig.savefig(path, dpi=90)
     plt.close(fig)
+    if progress is not None:
+        progress(1.0)
+
+
+def simulation_panels(series: Mapping[str, Sequence[float]]) -> list[Panel]:
+    """Velocity, flows, openings, forces, pressures, state and energy of a lockstep run."""
+    t = series["t_s"]
+
+    def lines(keys: Sequence[tuple[str, str]]) -> list[Trace]:
+        return [Trace(t, series[key], label) for key, label in keys]
+
+    return [
+        Panel("velocity [mm/s]", [Trace(t, series["v_desired_mm_s"], "desired v_d", "k--"),
+                                  Trace(t, series["v_mm_s"], "piston v", "C0")]),
+        Panel("valve flow [l/min]", lines([("q_pa_l_min", "q_PA"), ("q_at_l_min", "q_AT"),
+                                           ("q_pb_l_min", "q_PB"), ("q_bt_l_min", "q_BT")]),
+              legend_columns=4),
+        Panel("opening ξ [-]", lines([("xi_pa", "V_PA"), ("xi_at", "V_AT"), ("xi_pb", "V_PB"),
+                                      ("xi_bt", "V_BT")]), ylim=(-0.05, 1.05), legend_columns=4),
+        Panel("force [kN]", [Trace(t, series["f_load_kn"], "external load", "k"),
+                             Trace(t, series["f_estimated_kn"], "estimated F (Eq. 2)", "C1")]),
+        Panel("pressure [bar a]", lines([("p_a_bar", "p_A"), ("p_b_bar", "p_B"),
+                                         ("p_s_bar", "p_S"), ("p_t_bar", "p_T")]),
+              legend_columns=4),
+        Panel("state", [Trace(t, series["state"], "state", step=True)], states=True),
+        Panel("supply energy [kJ]", [Trace(t, series["e_cps_kj"], "CPS", lw=1.2),
+                                     Trace(t, series["e_apv_kj"], "APV (4-way)"),
+                                     Trace(t, series["e_reg_kj"], "REG (Fig. 10)")],
+              legend_loc="upper left"),
+    ]
+
+
+def write_figure(series: Mapping[str, Sequence[float]], path: Path, title: str, *,
+                 progress: Callable[[float], None] | None = None) -> None:
+    """Write a PNG with velocity, flows, openings, forces, pressures, state and energy panels."""
+    draw_figure(simulation_panels(series), path, title, progress=progress)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 from cps_controller.cli.progress import ProgressBar
@@ -43,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--summary", type=Path, help="write the summary as JSON here")
     parser.add_argument("--compare", action="store_true",
                         help="compare with the recorded controller outputs (exit 1 if different)")
+    parser.add_argument("--plot", type=Path, metavar="PNG",
+                        help="draw the log's panels with the re-run's outputs over the recorded "
+                        "ones (as `plot LOG --rerun OUT`; a temporary output without --output)")
     parser.add_argument("--max-gap-s", type=float, default=DEFAULT_MAX_GAP_S,
                         help="log gaps longer than this are skipped, not cycled through")
     live = parser.add_argument_group("live playback")
@@ -70,7 +74,9 @@ def run_replay(args: argparse.Namespace) -> int:
     replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
                            progress=lambda _t: progress.update(log.fraction_read()))
     error: LogReadError | None = None
-    writer = open_writer(args.output) if args.output is not None else None
+    plot_dir = tempfile.TemporaryDirectory() if args.plot and args.output is None else None
+    output = args.output if plot_dir is None else Path(plot_dir.name) / "rerun.blf"
+    writer = open_writer(output) if output is not None else None
     try:
         replay.run(source, writer if writer is not None else DISCARD)
     except LogReadError as err:
@@ -89,6 +95,14 @@ def run_replay(args: argparse.Namespace) -> int:
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(compact_text(summary))
+    if args.plot is not None and error is None:
+        from cps_controller.cli.commands.plot import write_plot
+
+        try:
+            print(f"wrote {write_plot(args.log, args.plot, cfg=cfg, rerun=output)}")
+        finally:
+            if plot_dir is not None:
+                plot_dir.cleanup()
     if error is not None:
         print(f"cps-controller replay: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
