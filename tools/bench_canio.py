@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Benchmark the precompiled CAN codec against cantools, side by side; prints JSON.
 
     .venv/bin/python tools/bench_canio.py [--frames N] [--repeats R]

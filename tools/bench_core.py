@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Benchmark of the control core's step alone (no CAN): median and p99 per step, JSON on stdout.
 
 ``--inputs recorded`` (default): the controller's own ``Inputs`` of lockstep runs of the

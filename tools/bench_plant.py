@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Benchmark: cost of one plant step (1.5 ms cycle) in pure Python, printed as JSON.
 
 Runs the paper's Table A1a plant (ideal valves) over a Fig. 4-like current sequence, and the

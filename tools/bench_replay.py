@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Benchmark offline replay against bare ``can.LogReader`` iteration of the same log.
 
 Generates a lockstep-style log (default 10 minutes at the configured period: chamber and

@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Benchmark: how much faster than real time `simulate` runs, with its parts side by side.
 
 All figures come from the same process and the same run, interleaved repeat by repeat so that

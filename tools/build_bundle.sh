@@ -15,6 +15,7 @@
 # last commit's time), and tar/gzip record no order, owner, time or name of their own.
 # Regenerate the locks with tools/lock.sh (docs/deployment.md, "The lock").
 set -euo pipefail
+case "${1:-}" in -h | --help) sed -n '2,/^set -/{/^set -/d;s/^# \{0,1\}//;p;}' "$0"; exit 0 ;; esac
 root="$(cd "$(dirname "$0")/.." && pwd)"
 out="${1:-$root/dist}"
 python="${PYTHON:-python3}"

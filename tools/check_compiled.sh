@@ -4,6 +4,7 @@
 #   tools/check_compiled.sh [PYTEST_ARGS...]
 # Exits non-zero if the build did not compile the hot-path modules or a test fails.
 set -euo pipefail
+case "${1:-}" in -h | --help) sed -n '2,/^set -/{/^set -/d;s/^# \{0,1\}//;p;}' "$0"; exit 0 ;; esac
 cd "$(dirname "$0")/.."
 venv=.venv-compiled
 python3 -m venv "$venv"

@@ -8,6 +8,7 @@
 # config/paper_simulation.toml) if absent - beside the shipped files, so its relative dbc_file
 # and map_file paths stay valid; the systemd unit is installed unless NO_SYSTEMD=1.
 set -euo pipefail
+case "${1:-}" in -h | --help) sed -n '2,/^set -/{/^set -/d;s/^# \{0,1\}//;p;}' "$0"; exit 0 ;; esac
 here="$(cd "$(dirname "$0")" && pwd)"
 prefix="${PREFIX:-/opt/cps-controller}"
 python="${PYTHON:-python3}"

@@ -9,6 +9,7 @@
 # every pin to the newest release the version ranges in pyproject.toml allow; without it the
 # pins stay and only what pyproject.toml no longer allows changes.
 set -euo pipefail
+case "${1:-}" in -h | --help) sed -n '2,/^set -/{/^set -/d;s/^# \{0,1\}//;p;}' "$0"; exit 0 ;; esac
 root="$(cd "$(dirname "$0")/.." && pwd)"
 compile="${LOCK_COMPILER:-pip-compile}"  # not PIP_*: pip reads those as its options
 cd "$root"

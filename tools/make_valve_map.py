@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Generate a synthetic seat-valve map CSV with a fine-control range at small openings.
 
 Without real static flow measurements we ship a map computed from a stated model, and say so in

@@ -4,6 +4,7 @@
 # (these CI VMs), use `cps-controller hub` and --interface remote instead (README).
 # Usage: sudo tools/setup_vcan.sh [NAME]
 set -euo pipefail
+case "${1:-}" in -h | --help) sed -n '2,/^set -/{/^set -/d;s/^# \{0,1\}//;p;}' "$0"; exit 0 ;; esac
 name="${1:-vcan0}"
 if ! modprobe vcan 2>/dev/null && ! grep -qw vcan /proc/modules 2>/dev/null; then
     echo "setup_vcan: cannot load the vcan module (no SocketCAN in this kernel?);" \

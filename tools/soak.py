@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Soak: a long lockstep run of random operator commands and loads with random faults.
 
 Usage::

@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Turn static flow measurements (scattered points) into a valve-map CSV and plot it like Fig. 7b.
 
 Input CSV: columns current_mA, pressure_drop_bar, flow_l_min (units in the names; '#' comments
