@@ -16,9 +16,13 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
+import time
 from pathlib import Path
+from typing import Any
 
 from setuptools import setup
+from setuptools.command.build_ext import build_ext
 from setuptools.command.build_py import build_py
 
 ROOT = Path(__file__).resolve().parent
@@ -66,15 +70,43 @@ COMPILED: tuple[str, ...] = (
 )
 
 
+def _say(text: str) -> None:
+    """A progress line of the compiled build (pip shows it with ``pip install -v``)."""
+    print(f"cps-compile: {text}", file=sys.stderr, flush=True)
+
+
 def _ext_modules() -> list[object]:
     if os.environ.get("CPS_COMPILE", "0") != "1":
         return []
     from mypyc.build import mypycify
 
+    _say(f"mypyc: type-checking and translating {len(COMPILED)} modules to C "
+         f"(about a minute): " + ", ".join(Path(p).stem for p in COMPILED))
+    started_s = time.monotonic()
     modules = mypycify(list(COMPILED), opt_level="3", debug_level="1")
+    _say(f"mypyc: done in {time.monotonic() - started_s:.0f} s; {len(modules)} C extensions "
+         "to compile")
     for module in modules:
         module.optional = True  # no compiler: warn and keep the pure module
     return list(modules)
+
+
+class BuildExtSaying(build_ext):
+    """build_ext that says which extension the C compiler is on, k of n, and how long it took
+    (the shared library of all compiled modules takes most of the compile)."""
+
+    def build_extensions(self) -> None:
+        self._total = len(self.extensions)
+        self._done = 0
+        super().build_extensions()
+
+    def build_extension(self, ext: Any) -> None:
+        self._done += 1
+        _say(f"gcc [{self._done}/{self._total}] {ext.name} ...")
+        started_s = time.monotonic()
+        super().build_extension(ext)
+        _say(f"gcc [{self._done}/{self._total}] {ext.name} done in "
+             f"{time.monotonic() - started_s:.0f} s")
 
 
 class BuildPyWithResources(build_py):
@@ -90,4 +122,5 @@ class BuildPyWithResources(build_py):
                 shutil.copyfile(source, destination)
 
 
-setup(ext_modules=_ext_modules(), cmdclass={"build_py": BuildPyWithResources})
+setup(ext_modules=_ext_modules(),
+      cmdclass={"build_py": BuildPyWithResources, "build_ext": BuildExtSaying})

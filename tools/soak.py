@@ -37,6 +37,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from cps_controller.cli.progress import ProgressBar
 from cps_controller.core.types import FaultFlag
 from cps_controller.sim.lockstep import Lockstep
 from cps_controller.sim.runs import load_run
@@ -127,8 +128,12 @@ def rss_bytes() -> int:
 
 
 def soak(cycles: int, seed: int, fault_every_s: float, *, trace_cycles: int = 50_000,
-         clock: Callable[[], float] = time.perf_counter) -> dict[str, Any]:
-    """Run the soak and return its report (JSON-ready); ``report["ok"]`` is the verdict."""
+         clock: Callable[[], float] = time.perf_counter,
+         progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """Run the soak and return its report (JSON-ready); ``report["ok"]`` is the verdict.
+
+    ``progress`` (if given) gets the fraction of cycles done, every PROGRESS_EVERY cycles.
+    """
     rng = random.Random(seed)
     _probe, cfg = load_run("joystick_loss", ["scenario.events=[]"])
     duration_s = cycles * cfg.cycle.period_s
@@ -170,6 +175,8 @@ def soak(cycles: int, seed: int, fault_every_s: float, *, trace_cycles: int = 50
                 gc.collect()
                 traced_growth = tracemalloc.get_traced_memory()[0]
                 tracemalloc.stop()
+            if progress is not None and k % PROGRESS_EVERY == 0:
+                progress(k / cycles)
             outputs = run.step()
             name = outputs.state.name
             state_cycles[name] = state_cycles.get(name, 0) + 1
@@ -260,6 +267,10 @@ def _families(faults: list[str]) -> dict[str, int]:
     return dict(sorted(counts.items()))
 
 
+#: How often (cycles) the soak reports its progress: cheap against ~100 us per cycle.
+PROGRESS_EVERY = 1000
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cycles", type=int, default=1_000_000)
@@ -270,7 +281,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="cycles watched by tracemalloc mid-run (0: none)")
     parser.add_argument("--out", type=Path, help="also write the JSON report here")
     args = parser.parse_args(argv)
-    report = soak(args.cycles, args.seed, args.fault_every_s, trace_cycles=args.trace_cycles)
+    bar = ProgressBar(1.0, f"soak {args.cycles} cycles")  # on a terminal (stderr) only
+    report = soak(args.cycles, args.seed, args.fault_every_s, trace_cycles=args.trace_cycles,
+                  progress=bar.update)
+    bar.close()
     text = json.dumps(report, indent=2, default=str)
     print(text)
     if args.out is not None:

@@ -123,11 +123,13 @@ class Written:
     removed: list[Path]
 
 
-def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = True) -> Written:
+def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = True,
+                  figure_progress: Callable[[float], None] | None = None) -> Written:
     """traffic.blf, series.csv, summary.json and (with matplotlib) figure.png in ``out_dir``.
 
     Each file is written under a temporary name and renamed when complete. Without a figure,
     a figure.png of an earlier run is removed, so the folder never mixes two runs' outputs.
+    ``figure_progress`` gets the fraction of the figure drawn (rendering takes seconds).
     Raises OutputError naming the path and the reason (unwritable folder, full disk ...).
     """
     make_folder(out_dir)
@@ -153,7 +155,7 @@ def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = Tru
                              encoding="utf-8")
     written.append(summary_path)
     fig_path = out_dir / "figure.png"
-    if figure and _write_figure(result, fig_path):
+    if figure and _write_figure(result, fig_path, figure_progress):
         written.append(fig_path)
     elif fig_path.exists():
         try:
@@ -165,7 +167,8 @@ def write_outputs(result: SimulationResult, out_dir: Path, *, figure: bool = Tru
     return Written(written, removed)
 
 
-def _write_figure(result: SimulationResult, path: Path) -> bool:
+def _write_figure(result: SimulationResult, path: Path,
+                  progress: Callable[[float], None] | None = None) -> bool:
     """figure.png with the paper's panels; False where matplotlib (the plots extra) is absent."""
     try:
         from cps_controller.sim.plots import write_figure
@@ -174,7 +177,7 @@ def _write_figure(result: SimulationResult, path: Path) -> bool:
     try:
         with atomic_path(path) as temporary:
             write_figure(result.series, temporary, f"{result.scenario.name}: "
-                         f"{result.scenario.description}")
+                         f"{result.scenario.description}", progress=progress)
     except ImportError:
         return False
     return True

@@ -96,7 +96,11 @@ def run(args: argparse.Namespace) -> int:
     bar = ProgressBar(scenario.duration_s, f"simulate {scenario.name}")
     result = run_lockstep(scenario, cfg, faults=list(args.inject), progress=bar.update)
     bar.close()
-    written = write_outputs(result, out_dir, figure=not args.no_figure)
+    figure_bar = ProgressBar(1.0, f"simulate {scenario.name}: figure.png")
+    written = write_outputs(result, out_dir, figure=not args.no_figure,
+                            figure_progress=figure_bar.update)
+    if not args.no_figure:
+        figure_bar.close()
     print(summary_table(result.summary))
     print(f"wrote {', '.join(str(p) for p in written.files)}")
     for path in written.removed:
