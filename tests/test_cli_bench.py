@@ -186,3 +186,31 @@ def test_hydraulic_faults_are_the_host_s_only_when_the_plant_itself_fell_behind(
                           faults=[("force_out_of_band", 1600)],
                           controller={"overruns": 9, "missed_slots": 300, "bus_errors": 0}))
     assert verdict.outcome == outcome
+
+
+@pytest.mark.bench
+def test_the_cps_hub_interface_opens_our_hub_for_python_can_tools() -> None:
+    """`can.Bus(interface="cps_hub")` (what `cantools monitor -i cps_hub` opens) is admitted by
+    the hub, which refuses the stock "remote" client, and receives another client's frame."""
+    pytest.importorskip("can_remote")
+    import can
+
+    from cps_controller.canio.hub import Hub
+
+    assert "cps_hub" in can.VALID_INTERFACES, "reinstall the package: pip install -e ."
+    hub = Hub(port=0)
+    hub.start()
+    try:
+        with pytest.raises(AssertionError):  # python-can-remote's handshake: 403 here
+            can.Bus(interface="remote", channel=hub.url).shutdown()
+        viewer = can.Bus(interface="cps_hub", channel=hub.url)
+        sender = can.Bus(interface="cps_hub", channel=hub.url)
+        try:
+            sender.send(can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False))
+            received = viewer.recv(10.0)
+        finally:
+            sender.shutdown()
+            viewer.shutdown()
+    finally:
+        hub.stop()
+    assert received is not None and received.arbitration_id == 0x100
