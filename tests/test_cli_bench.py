@@ -214,3 +214,37 @@ def test_the_cps_hub_interface_opens_our_hub_for_python_can_tools() -> None:
     finally:
         hub.stop()
     assert received is not None and received.arbitration_id == 0x100
+
+
+@pytest.mark.bench
+def test_a_bench_process_is_waited_for_and_stopped_by_its_pid(tmp_path: Any) -> None:
+    """A hub process: its ready line is found in its JSON log, SIGTERM ends it with status 0,
+    and the PID is gone afterwards."""
+    import os
+
+    pytest.importorskip("can_remote")
+    from cps_controller.cli.commands.bench import BenchProcess
+
+    proc = BenchProcess("hub", ["hub", "--host", "127.0.0.1", "--port", "0"], tmp_path)
+    try:
+        ready = proc.wait_for("hub_listening")
+        assert str(ready["url"]).startswith("ws://127.0.0.1:")
+    finally:
+        status = proc.stop()
+    assert status == 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(proc.pid, 0)
+
+
+def test_a_process_that_exits_before_its_ready_line_is_reported_with_its_log(
+        tmp_path: Any) -> None:
+    """`hub --port 99999` exits 2: waiting for its ready line raises at once, quoting the log."""
+    from cps_controller.cli.commands.bench import BenchProcess
+    from cps_controller.errors import BusUnavailableError
+
+    proc = BenchProcess("hub", ["hub", "--port", "99999"], tmp_path)
+    try:
+        with pytest.raises(BusUnavailableError, match=r"exited with status 2(.|\n)*99999"):
+            proc.wait_for("hub_listening")
+    finally:
+        proc.stop()

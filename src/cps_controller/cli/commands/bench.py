@@ -298,7 +298,9 @@ def run(args: argparse.Namespace) -> int:
                            *_set_args("--set", controller_sets)], "loop_started")
         print(f"bench {scenario.name}: running {scenario.duration_s:g} s (plant pid "
               f"{plant.pid}, controller pid {controller.pid}) ...", file=sys.stderr, flush=True)
-        bench.exits["plant"] = plant.wait_exit(scenario.duration_s + PLANT_GRACE_S)
+        status = plant.wait_exit(scenario.duration_s + PLANT_GRACE_S)
+        if status is not None:  # else stop_all stops it (and records it as killed)
+            bench.exits["plant"] = status
     finally:
         bench.stop_all()
 
