@@ -51,9 +51,12 @@ STALL_FAULTS = frozenset({"CHAMBER_STALE", "JOYSTICK_STALE", "SUPPLY_FAULT", "RU
 PLANT_STALL_FAULTS = frozenset({"HYDRAULIC_PLAUSIBILITY", "FORCE_OUT_OF_BAND",
                                 "NO_PRESSURE_DROP", "METERING_SATURATED", "CROSSOVER"})
 
-#: The final position may differ from the lockstep run's by this much (mm): the live plant
-#: integrates on real (jittery) time steps.
-POSITION_TOLERANCE_MM = 5.0
+#: The final position may differ from the lockstep run's by this much (mm). Live, each speed
+#: change reaches the plant up to a joystick period (10 ms) plus transport later or earlier
+#: than in lockstep: at 200 mm/s that is up to 2 mm per change, and the compressive scenario
+#: has four, so up to ~8 mm of the 400 mm out-and-back travel. Measured here on good runs
+#: (--rt --relaxed, no driver time-out): 3.0, 4.2 and 7.3 mm short.
+POSITION_TOLERANCE_MM = 10.0
 
 E2E_COUNTERS = ("bad_crc", "repeated_counter", "counter_jump", "wrong_dlc", "decode_error")
 
