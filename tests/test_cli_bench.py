@@ -248,3 +248,12 @@ def test_a_process_that_exits_before_its_ready_line_is_reported_with_its_log(
             proc.wait_for("hub_listening")
     finally:
         proc.stop()
+
+
+def test_a_different_travel_after_controller_overruns_only_is_the_host_s() -> None:
+    """No driver time-out, no plant stall, but the controller overran: its held currents
+    moved the piston on; spoiled (3), naming the overruns."""
+    verdict = judge(facts(plant_report(LOCKSTEP, final_mm=22.0),
+                          controller={"overruns": 6, "missed_slots": 0, "bus_errors": 0}))
+    assert verdict.exit_status == EXIT_HOST_SPOILED
+    assert "the controller overran 6 times" in "\n".join(verdict.lines())

@@ -9,7 +9,7 @@ lockstep reference, the exit statuses) and probes nothing. Three outcomes, each 
   change the outcome are still listed.
 * ``failed`` (1): something that is not the host's timing: an E2E or bus error, a process that
   exited with an error, a different state sequence with no stall to explain it (or parting at
-  a fault that no stall raises), a different travel without a driver time-out or plant stall.
+  a fault that no stall raises), a different travel with no stall of either loop.
 * ``host_spoiled`` (3): the state sequence or the travel differs and the host's stalls explain
   it: overruns of either loop, the plant's valve drivers timing out while the controller was
   alive (the valves close mid-motion), and the first fault the lockstep run did not raise is
@@ -231,9 +231,10 @@ def judge(facts: BenchFacts) -> BenchVerdict:
         # Same states, different travel: the drivers timed out (valves closed mid-motion) or
         # the plant fell behind; the controller commanded the same. Without either, the
         # controller's commands themselves differed.
-        if not plant_stalled:
-            reasons.append("the travel differs with no driver time-out or plant stall to "
-                           "explain it")
+        controller_stalled = bool(stalls["controller overruns"]
+                                  or stalls["controller missed slots"])
+        if not (plant_stalled or controller_stalled):
+            reasons.append("the travel differs with no stall of either loop to explain it")
             return BenchVerdict("failed", EXIT_FAILED, reasons, details)
         causes = []
         if driver_timeouts:
@@ -243,6 +244,11 @@ def judge(facts: BenchFacts) -> BenchVerdict:
         if stalls["plant missed slots"]:
             causes.append(f"the plant fell {stalls['plant missed slots']} slots behind real "
                           "time (integrated in catch-up steps of at most 0.3 s)")
+        if controller_stalled:
+            causes.append(f"the controller overran {stalls['controller overruns']} times "
+                          f"({stalls['controller missed slots']} slots missed): the drivers "
+                          "held its last currents meanwhile, so the piston moved on at the "
+                          "old command")
         reasons.append("the state sequence matched, the travel did not: " + "; ".join(causes))
     reasons.append("spoiled by host stalls: this run neither passes nor fails the controller")
     reasons.append(reproduce_hint(facts))
