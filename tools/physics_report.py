@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Physics fidelity figures of docs/validation.md, regenerated from lockstep runs, printed as JSON.
 
 Every number the validation document quotes about tracking, toggling, the II -> III reversal,

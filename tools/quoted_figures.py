@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """The figures docs/validation.md quotes, computed from the current code, and the doc checked
 against them (or rewritten from them).
 
