@@ -17,7 +17,7 @@ import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from cps_controller.errors import OutputError
+from cps_controller.errors import CpsError, OutputError
 
 
 def reason(err: OSError) -> str:
@@ -63,6 +63,11 @@ def atomic_path(final: Path) -> Iterator[Path]:
     try:
         yield temporary
         os.replace(temporary, final)
+    except CpsError:
+        # Already names the file and the reason (a writer's own error): passed on as it is.
+        with contextlib.suppress(OSError):
+            temporary.unlink()
+        raise
     except OSError as err:
         with contextlib.suppress(OSError):
             temporary.unlink()

@@ -13,7 +13,8 @@ for ``--compare``. Two stages, one interface:
   calls the port's ``currents_frame``/``status_frame`` per cycle and writes frame by frame.
 
 Both write, per cycle, the currents frame and then the status frame (if due), stamped
-``t_k``. Not real-time safe (file output).
+``t_k`` and marked transmitted (the controller's own frames: ``Tx`` in ASC, BLF's direction
+flag). Not real-time safe (file output).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ class FrameSink(Protocol):
     def write(self, msg: can.Message) -> None: ...
 
     def write_batch(self, timestamps_s: F64, arbitration_ids: I64, lengths: I64,
-                    words: U64, extended: B) -> None: ...
+                    words: U64, extended: B, rx: bool = True) -> None: ...
 
 
 class CallbackSink:
@@ -59,8 +60,9 @@ class CallbackSink:
         self.write = write
 
     def write_batch(self, timestamps_s: F64, arbitration_ids: I64, lengths: I64,
-                    words: U64, extended: B) -> None:
-        for frame in frames_of_arrays(timestamps_s, arbitration_ids, lengths, words, extended):
+                    words: U64, extended: B, rx: bool = True) -> None:
+        for frame in frames_of_arrays(timestamps_s, arbitration_ids, lengths, words, extended,
+                                      rx):
             self.write(frame)
 
 
@@ -71,7 +73,7 @@ class _Discard:
         return None
 
     def write_batch(self, timestamps_s: F64, arbitration_ids: I64, lengths: I64,
-                    words: U64, extended: B) -> None:
+                    words: U64, extended: B, rx: bool = True) -> None:
         return None
 
 
@@ -148,10 +150,12 @@ class FrameOutputs(OutputStage):
         own = self.own_currents
         for t_k, out, send in zip(t_ks, outputs, sends, strict=True):
             frame = currents_frame(out, t_k)
+            frame.is_rx = False  # the controller's own frames: Tx in the output log
             write(frame)
             currents.append(frame)
             if send:
                 status = status_frame(out, overruns[len(statuses)], t_k)
+                status.is_rx = False
                 write(status)
                 statuses.append(status)
             if own is not None:
@@ -281,7 +285,7 @@ class BatchOutputs(OutputStage):
             words[at] = payload
             extended[at] = ext
             lengths[at] = length
-        self.sink.write_batch(timestamps, ids, lengths, words, extended)
+        self.sink.write_batch(timestamps, ids, lengths, words, extended, rx=False)
 
 
 def _status_columns(outputs: list[Outputs], overruns: list[int]) -> list[F64]:

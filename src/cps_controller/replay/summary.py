@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from cps_controller.errors import LogFileError
+from cps_controller.files import atomic_path
 from cps_controller.replay.compare import fault_names
 from cps_controller.replay.offline import OfflineResult
 
@@ -54,11 +54,10 @@ def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
-    """Write the summary as JSON; LogFileError naming the file if it cannot be written."""
-    try:
-        path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    except OSError as err:
-        raise LogFileError(f"{path}: cannot write the summary: {err.strerror or err}") from err
+    """Write the summary as JSON, whole or not at all (a temporary name renamed when
+    complete); OutputError naming the file and the reason if it cannot be written."""
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
 
 
 def compact_text(summary: dict[str, Any]) -> str:

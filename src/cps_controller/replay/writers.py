@@ -145,8 +145,9 @@ class BlfBatchWriter:
             self._flush()
 
     def write_batch(self, timestamps_s: F64, arbitration_ids: I64, dlcs: I64, words: U64,
-                    extended: B) -> None:
-        """Frames as arrays: timestamp (s), ID, DLC, first 8 data bytes as a little-endian word."""
+                    extended: B, rx: bool = True) -> None:
+        """Frames as arrays: timestamp (s), ID, DLC, first 8 data bytes as a little-endian word;
+        ``rx`` False marks them transmitted (BLF's direction flag, as python-can sets it)."""
         n = timestamps_s.shape[0]
         if not n:
             return
@@ -164,6 +165,7 @@ class BlfBatchWriter:
         objects["flags"] = _TIME_ONE_NANS
         objects["ticks"] = np.maximum(ticks, 0)
         objects["channel"] = 1
+        objects["msg_flags"] = 0 if rx else _DIR
         objects["dlc"] = dlcs
         objects["can_id"] = (arbitration_ids | np.where(extended, _EXT_FLAG, 0)).astype(np.uint32)
         length = np.minimum(dlcs, 8).astype(np.uint64)
@@ -223,23 +225,26 @@ class BlfBatchWriter:
 class FrameWriter:
     """Write frames to one log file; ``write(msg)`` or ``write_batch(...)``, then ``close()``."""
 
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, *, shown_as: Path | str | None = None) -> None:
         self.path = Path(path)
+        # Errors name the file the user asked for (``path`` may be its temporary name).
+        self.shown_as = self.path if shown_as is None else Path(shown_as)
         self.frames_written = 0
         suffix = self.path.suffix.lower()
         if suffix not in WRITE_SUFFIXES:
-            raise LogFileError(f"{self.path}: unknown output format {suffix or '(no suffix)'!r}; "
+            raise LogFileError(f"{self.shown_as}: unknown output format "
+                               f"{suffix or '(no suffix)'!r}; "
                                f"writable: {', '.join(WRITE_SUFFIXES)}")
         self._batch: BlfBatchWriter | None = None
         try:
             if suffix == ".mf4":
-                self._writer: Any = _open_mf4(self.path)
+                self._writer: Any = _open_mf4(self.path, self.shown_as)
             elif suffix == ".blf":
                 self._batch = self._writer = BlfBatchWriter(self.path)
             else:
                 self._writer = _WRITERS[suffix](self.path)
         except OSError as err:
-            raise LogFileError(f"{self.path}: cannot open for writing: "
+            raise LogFileError(f"{self.shown_as}: cannot open for writing: "
                                f"{err.strerror or err}") from err
         self._closed = False
 
@@ -254,14 +259,15 @@ class FrameWriter:
         self.frames_written += 1
 
     def write_batch(self, timestamps_s: F64, arbitration_ids: I64, lengths: I64, words: U64,
-                    extended: B) -> None:
+                    extended: B, rx: bool = True) -> None:
         """Append classic frames given as arrays (payload: ``lengths`` bytes of ``words``,
-        little-endian); the same file as writing them one by one."""
+        little-endian; ``rx`` False: transmitted, ``Tx`` in ASC); the same file as writing them
+        one by one."""
         if self._batch is not None:
-            self._batch.write_batch(timestamps_s, arbitration_ids, lengths, words, extended)
+            self._batch.write_batch(timestamps_s, arbitration_ids, lengths, words, extended, rx)
         else:
             for frame in frames_of_arrays(timestamps_s, arbitration_ids, lengths, words,
-                                          extended):
+                                          extended, rx):
                 self._writer.on_message_received(frame)
         self.frames_written += int(timestamps_s.shape[0])
 
@@ -273,7 +279,7 @@ class FrameWriter:
         try:
             self._writer.stop()
         except (OSError, ValueError) as err:
-            raise LogFileError(f"{self.path}: cannot finish the file: {err}") from err
+            raise LogFileError(f"{self.shown_as}: cannot finish the file: {err}") from err
 
     def __enter__(self) -> FrameWriter:
         return self
@@ -284,25 +290,27 @@ class FrameWriter:
 
 
 def frames_of_arrays(timestamps_s: F64, arbitration_ids: I64, lengths: I64, words: U64,
-                     extended: B) -> Iterator[Frame]:
+                     extended: B, rx: bool = True) -> Iterator[Frame]:
     """Classic frames given as arrays (payload: ``lengths`` bytes of ``words``, little-endian)
-    as :class:`~cps_controller.canio.frame.Frame` objects, in order."""
+    as :class:`~cps_controller.canio.frame.Frame` objects, in order (received unless ``rx`` is
+    False)."""
     for t, frame_id, length, word, ext in zip(
             timestamps_s.tolist(), arbitration_ids.tolist(), lengths.tolist(), words.tolist(),
             extended.tolist(), strict=True):
         yield Frame(t, frame_id, ext, False, False, None, length,
-                    word.to_bytes(8, "little")[:length])
+                    word.to_bytes(8, "little")[:length], is_rx=rx)
 
 
-def _open_mf4(path: Path) -> Any:
+def _open_mf4(path: Path, shown_as: Path) -> Any:
     try:
         import asammdf  # noqa: F401 - only to name the missing extra
     except ImportError as err:
-        raise LogFileError(f"{path}: writing MF4 needs asammdf: "
+        raise LogFileError(f"{shown_as}: writing MF4 needs asammdf: "
                            "pip install 'cps-controller[mf4]'") from err
     return can.MF4Writer(path)
 
 
-def open_writer(path: Path | str) -> FrameWriter:
-    """Open an output log; the format comes from the suffix."""
-    return FrameWriter(path)
+def open_writer(path: Path | str, *, shown_as: Path | str | None = None) -> FrameWriter:
+    """Open an output log; the format comes from the suffix (errors name ``shown_as`` when
+    given: the final name of a file written under a temporary one)."""
+    return FrameWriter(path, shown_as=shown_as)

@@ -14,6 +14,7 @@ with the same result. The summary's ``reader`` names the source (``blf-batch``,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -21,8 +22,16 @@ from pathlib import Path
 from cps_controller.cli.progress import ProgressBar
 from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
+from cps_controller.files import atomic_path, refuse_input_as_output
+from cps_controller.replay.batch_source import BatchSource
 from cps_controller.replay.build import build_parts, open_cycle_source
-from cps_controller.replay.offline import DEFAULT_MAX_GAP_S, OfflineReplay, OfflineResult
+from cps_controller.replay.frame_source import MessageSource
+from cps_controller.replay.offline import (
+    DEFAULT_MAX_GAP_S,
+    OfflineReplay,
+    OfflineResult,
+    ReplayParts,
+)
 from cps_controller.replay.outputs import DISCARD
 from cps_controller.replay.playback import Player, parse_filter
 from cps_controller.replay.sources import LogReadError, LogSource, open_log
@@ -61,28 +70,26 @@ def run_replay(args: argparse.Namespace) -> int:
         return _run_realtime(args)
     if args.config is None:
         raise ConfigError("replay: --config FILE is needed for an offline re-run")
+    inputs = [args.log, args.config]
+    for output, what in ((args.output, "--output"), (args.summary, "--summary")):
+        if output is not None:
+            refuse_input_as_output(output, inputs, what)
+    if args.output is not None and args.summary is not None:
+        refuse_input_as_output(args.summary, [args.output], "--summary")
     cfg = load_config(args.config, args.overrides)
     parts = build_parts(cfg)
     source = open_cycle_source(args.log, parts)
-    log = source.log
-    assert log is not None  # open_cycle_source always reads from a file
-    progress = ProgressBar(1.0, f"replay {args.log.name}")
-    replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
-                           progress=lambda _t: progress.update(log.fraction_read()))
-    error: LogReadError | None = None
-    writer = open_writer(args.output) if args.output is not None else None
     try:
-        replay.run(source, writer if writer is not None else DISCARD)
-    except LogReadError as err:
-        error = err
+        with contextlib.ExitStack() as outputs:
+            # Written under a temporary name, renamed when complete (also after a read error:
+            # what was produced before it is kept); an interruption leaves no half file.
+            target = (None if args.output is None
+                      else outputs.enter_context(atomic_path(args.output)))
+            result, error = _rerun(args, parts, source, target)
     finally:
         source.close()
-        progress.close()
-        if writer is not None:
-            writer.close()
-    result: OfflineResult = replay.result
-    if writer is not None:
-        result.frames_written = writer.frames_written
+    log = source.log
+    assert log is not None  # open_cycle_source always reads from a file
     summary = build_summary(args.log, result, output=args.output, truncated=log.truncated,
                             warnings=log.warnings, error=None if error is None else str(error),
                             reader=source.reader)
@@ -106,6 +113,31 @@ def run_replay(args: argparse.Namespace) -> int:
               file=sys.stderr)
         status = EXIT_DIFFERENT
     return status
+
+
+def _rerun(args: argparse.Namespace, parts: ReplayParts, source: MessageSource | BatchSource,
+           output: Path | None) -> tuple[OfflineResult, LogReadError | None]:
+    """The offline re-run of ``source`` into ``output`` (None: discarded); a read error midway
+    is returned with the result so far (the output holds what was produced before it)."""
+    log = source.log
+    assert log is not None  # open_cycle_source always reads from a file
+    progress = ProgressBar(1.0, f"replay {args.log.name}")
+    replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
+                           progress=lambda _t: progress.update(log.fraction_read()))
+    error: LogReadError | None = None
+    writer = None if output is None else open_writer(output, shown_as=args.output)
+    try:
+        replay.run(source, writer if writer is not None else DISCARD)
+    except LogReadError as err:
+        error = err
+    finally:
+        progress.close()
+        if writer is not None:
+            writer.close()
+    result: OfflineResult = replay.result
+    if writer is not None:
+        result.frames_written = writer.frames_written
+    return result, error
 
 
 def _run_realtime(args: argparse.Namespace) -> int:
