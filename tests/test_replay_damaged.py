@@ -76,9 +76,9 @@ def test_a_damaged_log_is_reported_and_never_crashes(
         assert "frame" in err
     else:
         # Not unreadable: then the damage must show in the summary (truncation, rejections,
-        # or frames missing), never pass silently as a complete log.
+        # lines or frames not usable, or frames missing), never pass silently as complete.
         assert status == 0
-        assert (summary["truncated"] or summary["rejections"]
+        assert (summary["truncated"] or summary["rejections"] or summary["unusable"]
                 or summary["frames_read"] < 300 * 2)
     if case in ("half", "last_bytes") and status == 0:
         assert summary["truncated"] is True

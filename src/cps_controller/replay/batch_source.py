@@ -22,9 +22,10 @@ a DBC the batch codecs do not fit); the caller then reads the log frame by frame
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from itertools import chain
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -40,9 +41,10 @@ from cps_controller.canio.contract import OUTPUT_GROUPS
 from cps_controller.canio.port import InputPort, PortUpdate
 from cps_controller.replay import blocks as rules
 from cps_controller.replay.blf_batch import BlfBatchSource
-from cps_controller.replay.blf_objects import KIND_NAMES, STANDARD, FrameBatch
+from cps_controller.replay.blf_objects import KIND_NAMES, STANDARD, FrameBatch, select_frames
 from cps_controller.replay.blocks import CycleBlock, Recorded, RecordedCurrents, RecordedStatus
 from cps_controller.replay.result import OfflineResult
+from cps_controller.replay.sources import LogReadError
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -80,40 +82,113 @@ class BatchSource(rules.CycleSource):
         reason = batch_unavailable(context.port, context.contract)
         if reason is not None:
             raise ValueError(f"batch replay: {reason}")
-        batches = iter(self._batches)
+        usable = _Usable(result)
+        batches = usable.batches(iter(self._batches))
         output_ids = np.array([frame_id for frame_id, (group, _name) in context.ids.items()
                                if group in OUTPUT_GROUPS], np.int64)
-        buffered, origin = _find_origin(batches, output_ids, result)
+        buffered, origin, error = _find_origin(batches, output_ids, result)
         if origin is None:
+            result.frames_read = usable.read
+            if error is not None:
+                raise error
             return
         result.origin_s = origin
         walk = _Walk(context, result, origin)
-        for batch in chain(buffered, batches):
-            if batch.frames:
-                yield walk.block(batch)
+        # A read error met while the origin was searched: the frames before it still replay.
+        rest: Iterator[_Checked] = batches if error is None else _raising(error)
+        for checked in chain(buffered, rest):
+            if checked.batch.frames:
+                yield walk.block(checked)
+            else:
+                result.frames_read = checked.read
         yield walk.last_block()
 
 
-def _find_origin(batches: Iterator[FrameBatch], output_ids: I64,
-                 result: OfflineResult) -> tuple[list[FrameBatch], float | None]:
-    """Buffer batches until the first recorded output frame (or the search limit)."""
-    buffered: list[FrameBatch] = []
+class _Checked(NamedTuple):
+    """A batch without its unusable frames: ``frame_index`` is each kept frame's index in the
+    log, ``read`` the frames read up to the batch's end (all of them)."""
+
+    batch: FrameBatch
+    frame_index: I64
+    read: int
+
+
+class _Usable:
+    """Drops and counts the frames whose timestamps cannot be used (the rule of
+    :mod:`cps_controller.replay.blocks`, as the per-frame walk applies it), in file order."""
+
+    def __init__(self, result: OfflineResult) -> None:
+        self.result = result
+        self.latest = -math.inf  # the latest usable frame's time
+        self.read = 0
+
+    def batches(self, batches: Iterator[FrameBatch]) -> Iterator[_Checked]:
+        for batch in batches:
+            yield self.check(batch)
+
+    def check(self, batch: FrameBatch) -> _Checked:
+        n = batch.frames
+        index = np.arange(self.read, self.read + n, dtype=np.int64)
+        self.read += n
+        if not n:
+            return _Checked(batch, index, self.read)
+        t = batch.timestamp
+        in_range = (t >= 0.0) & (t <= rules.MAX_TIMESTAMP_S)  # False for NaN
+        ranged = np.where(in_range, t, -math.inf)
+        before = np.empty(n, np.float64)  # the latest usable time before each frame
+        before[0] = self.latest
+        if n > 1:
+            np.maximum.accumulate(np.maximum(ranged[:-1], self.latest), out=before[1:])
+        self.latest = max(self.latest, float(ranged.max()))
+        ok = in_range & ~(t < before - rules.BACKWARDS_TOLERANCE_S)
+        if bool(ok.all()):
+            return _Checked(batch, index, self.read)
+        for i in np.flatnonzero(~ok).tolist():
+            ts, latest = float(t[i]), float(before[i])
+            reason = rules.timestamp_fault(ts, latest)
+            assert reason is not None
+            rules.note_unusable(self.result, reason, int(index[i]), None, ts, latest)
+        kept = select_frames(batch, ok)
+        return _Checked(kept, index[ok], self.read)
+
+
+def _raising(error: LogReadError) -> Iterator[_Checked]:
+    """No batches, then ``error`` (a read error met while the origin was searched)."""
+    raise error
+    yield  # pragma: no cover - makes this a generator
+
+
+def _find_origin(batches: Iterator[_Checked], output_ids: I64, result: OfflineResult
+                 ) -> tuple[list[_Checked], float | None, LogReadError | None]:
+    """Buffer batches until the first usable recorded output frame among the first
+    ORIGIN_SEARCH_FRAMES (else the first usable frame); a read error ends the search."""
+    buffered: list[_Checked] = []
     seen = 0
-    for batch in batches:
-        buffered.append(batch)
-        head = slice(0, rules.ORIGIN_SEARCH_FRAMES - seen)
-        hits = np.flatnonzero((batch.kind[head] == STANDARD)
-                              & np.isin(batch.arbitration_id[head], output_ids))
-        if hits.size:
-            return buffered, float(batch.timestamp[hits[0]])
-        seen += batch.frames
-        if seen >= rules.ORIGIN_SEARCH_FRAMES:
-            break
-    first = next((b for b in buffered if b.frames), None)
+    error: LogReadError | None = None
+    try:
+        for checked in batches:
+            buffered.append(checked)
+            batch = checked.batch
+            hits = np.flatnonzero((checked.frame_index < rules.ORIGIN_SEARCH_FRAMES)
+                                  & (batch.kind == STANDARD)
+                                  & np.isin(batch.arbitration_id, output_ids))
+            if hits.size:
+                return buffered, float(batch.timestamp[hits[0]]), None
+            seen = checked.read
+            if seen >= rules.ORIGIN_SEARCH_FRAMES:
+                break
+        if not any(c.batch.frames for c in buffered):
+            for checked in batches:  # nothing usable yet: read on to the first usable frame
+                buffered.append(checked)
+                if checked.batch.frames:
+                    break
+    except LogReadError as err:
+        error = err
+    first = next((c for c in buffered if c.batch.frames), None)
     if first is None:
-        return buffered, None
+        return buffered, None, error
     result.warnings.append(rules.no_output_warning(min(seen, rules.ORIGIN_SEARCH_FRAMES)))
-    return buffered, float(first.timestamp[0])
+    return buffered, float(first.batch.timestamp[0]), error
 
 
 class _Grid:
@@ -147,9 +222,10 @@ class _Grid:
             k[high] -= 1
         return k
 
-    def assign(self, t: F64, first_index: int) -> tuple[I64, I64, I64, frozenset[int]]:
+    def assign(self, t: F64, index: I64) -> tuple[I64, I64, I64, frozenset[int]]:
         """Cycles closed over a batch: (cycle ks, position of each frame, the next cycle at
-        each frame, resync positions). Frame ``i`` is filed at position ``fed[i]``."""
+        each frame, resync positions). Frame ``i`` (``index[i]`` in the log) is filed at
+        position ``fed[i]``."""
         n = t.shape[0]
         fed = np.empty(n, np.int64)
         k_next = np.empty(n, np.int64)
@@ -182,8 +258,8 @@ class _Grid:
             segments.append(np.array([self.k], np.int64))
             base += 1
             skip_to = int((t_gap - self.origin) / self.period_s)
-            self.warnings.append(rules.gap_warning(t_gap - t_k, first_index + start + g,
-                                             skip_to - self.k - 1))
+            self.warnings.append(rules.gap_warning(t_gap - t_k, int(index[start + g]),
+                                                   skip_to - self.k - 1))
             self.k = skip_to
             resyncs.append(base)
             k_end = max(self.k, int(self.k_required(np.array([t_gap]))[0]))
@@ -215,12 +291,12 @@ class _Walk:
         self.status_id = by_group.get("status")
         self.rec_currents = BatchReceiver(context.contract, "currents")
         self.rec_status = BatchReceiver(context.contract, "status")
-        self.n_read = 0
         self.last_frame_s = origin
 
-    def block(self, batch: FrameBatch) -> CycleBlock:
-        """The cycles closed over ``batch`` and what each one sees."""
+    def block(self, checked: _Checked) -> CycleBlock:
+        """The cycles closed over a batch (its usable frames) and what each one sees."""
         result = self.result
+        batch = checked.batch
         t = batch.timestamp
         if result.first_frame_s is None:
             result.first_frame_s = float(t[0])
@@ -237,9 +313,8 @@ class _Walk:
                 result.rejections["unknown_id"] += count
             else:
                 result.contract_frames[name] += count
-        ks, fed, k_next, resyncs = self.grid.assign(t, self.n_read)
-        self.n_read += batch.frames
-        result.frames_read = self.n_read
+        ks, fed, k_next, resyncs = self.grid.assign(t, checked.frame_index)
+        result.frames_read = checked.read
         n_cycles = int(ks.shape[0])
         inputs = self.feed.updates(batch, standard, fed, n_cycles)
         statuses, recorded = self._recorded(batch, standard, fed, k_next, n_cycles)

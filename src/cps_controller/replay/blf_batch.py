@@ -67,6 +67,7 @@ class BlfBatchSource:
         self.warnings: list[str] = []
         self.truncated = False
         self.skipped_objects: Counter[str] = Counter()  # BLF objects that are not frames
+        self.unknown_containers = 0  # log containers of an unknown compression, skipped
         self.tail_bytes = 0
         self._offset = 0  # file offset of the object being read
         self.size_bytes = log_size_bytes(self.path)
@@ -90,6 +91,22 @@ class BlfBatchSource:
         if rest > 0:
             self._file.read(rest)
         self._offset = max(header_size, FILE_HEADER.size)
+
+    @property
+    def unusable(self) -> Counter[str]:
+        """What was read but not used, by reason: objects that are not CAN frames (their
+        types are listed in the warnings) and containers of an unknown compression."""
+        counts: Counter[str] = Counter()
+        if self.skipped_objects:
+            counts["blf_object_not_a_frame"] = sum(self.skipped_objects.values())
+        if self.unknown_containers:
+            counts["blf_container_unknown_compression"] = self.unknown_containers
+        return counts
+
+    @property
+    def unusable_examples(self) -> list[str]:
+        return [f"BLF objects not frames: {kind}: {count}"
+                for kind, count in sorted(self.skipped_objects.items())][:10]
 
     def position(self) -> str:
         return f"byte offset {self._offset}"
@@ -146,6 +163,7 @@ class BlfBatchSource:
                                    "before its stream does: the file was cut")
                 yield data, start
             else:
+                self.unknown_containers += 1
                 self.warnings.append(f"container at byte offset {start}: unknown compression "
                                      f"method {method}, skipped")
 

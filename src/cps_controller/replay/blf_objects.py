@@ -81,6 +81,12 @@ def empty_batch() -> FrameBatch:
                       np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.uint64))
 
 
+def select_frames(batch: FrameBatch, keep: npt.NDArray[np.bool_]) -> FrameBatch:
+    """The frames of ``batch`` where ``keep`` is True, in order."""
+    return FrameBatch(batch.timestamp[keep], batch.arbitration_id[keep], batch.kind[keep],
+                      batch.dlc[keep], batch.length[keep], batch.word[keep])
+
+
 def concat_batches(batches: list[FrameBatch]) -> FrameBatch:
     """One batch of several, in order."""
     if len(batches) == 1:

@@ -18,6 +18,17 @@ timestamp quantisation). A frame more than ``max_gap_s`` after the current cycle
 there: that cycle runs, the cycles of the gap are skipped (a warning says how many) and the
 frame history of the invariant checker restarts.
 
+Timestamps a source cannot use: a frame stamped NaN or infinite, negative, after
+:data:`MAX_TIMESTAMP_S` (year 2286: no clock of a recording), or more than
+:data:`BACKWARDS_TOLERANCE_S` before the latest frame read so far is skipped - it runs no
+cycle, feeds nothing and counts in no other total - and counted in the result's ``unusable``
+by reason (``timestamp_not_finite``, ``timestamp_negative``, ``timestamp_too_large``,
+``timestamp_backwards``; the first :data:`MAX_UNUSABLE_EXAMPLES` with their frame index and,
+for text logs, line). A frame less than that before the latest is used: it goes to the open
+cycle, as merged recordings of several interfaces are slightly out of order. The origin is
+taken among usable frames only; when none of the first :data:`ORIGIN_SEARCH_FRAMES` is
+usable, the first usable frame after them is the origin.
+
 Positions: in a block of ``n`` cycles, position ``j < n`` is "before cycle ``ks[j]``" and
 position ``n`` is "after the block's last cycle" (frames read after it, before the next block
 or the end of the log). Not real-time safe (file reading); used by offline replay only.
@@ -38,6 +49,9 @@ from cps_controller.replay.result import OfflineResult
 TIMESTAMP_TOLERANCE_S: Final = 1e-6
 ORIGIN_SEARCH_FRAMES: Final = 20_000  # frames buffered while looking for a recorded output
 DEFAULT_MAX_GAP_S: Final = 60.0
+MAX_TIMESTAMP_S: Final = 1e10  # s since the epoch (year 2286); later is no recording's clock
+BACKWARDS_TOLERANCE_S: Final = 1.0  # out-of-order frames within this are used, not skipped
+MAX_UNUSABLE_EXAMPLES: Final = 10
 
 Currents = tuple[float, float, float, float]
 
@@ -151,3 +165,36 @@ def no_output_warning(frames: int) -> str:
 def gap_warning(gap_s: float, frame_index: int, skipped: int) -> str:
     """The warning for a skipped gap of ``gap_s`` (s) before frame ``frame_index``."""
     return f"gap of {gap_s:.3f} s before frame {frame_index}: skipped {skipped} cycles"
+
+
+def timestamp_fault(t: float, latest: float) -> str | None:
+    """Why a frame stamped ``t`` (s) cannot be used after frames up to ``latest`` (s; -inf
+    before the first usable one), or None when it can."""
+    if not math.isfinite(t):
+        return "timestamp_not_finite"
+    if t < 0.0:
+        return "timestamp_negative"
+    if t > MAX_TIMESTAMP_S:
+        return "timestamp_too_large"
+    if t < latest - BACKWARDS_TOLERANCE_S:
+        return "timestamp_backwards"
+    return None
+
+
+def usable_timestamp(t: float, latest: float) -> bool:
+    """Whether a frame stamped ``t`` (s) can be used after frames up to ``latest`` (s)."""
+    return 0.0 <= t <= MAX_TIMESTAMP_S and not t < latest - BACKWARDS_TOLERANCE_S
+
+
+def note_unusable(result: OfflineResult, reason: str, frame_index: int, line: int | None,
+                  t: float, latest: float) -> None:
+    """Count a frame skipped for ``reason`` (one of :func:`timestamp_fault`'s) and keep the
+    first few as examples: frame index, the line for text logs, the timestamp."""
+    result.unusable[reason] += 1
+    if len(result.unusable_examples) >= MAX_UNUSABLE_EXAMPLES:
+        return
+    where = f"frame {frame_index}" + ("" if line is None else f" (line {line})")
+    detail = f"timestamp {t!r} s"
+    if reason == "timestamp_backwards":
+        detail += f", {latest - t:.6f} s before the latest frame ({latest!r} s)"
+    result.unusable_examples.append(f"{where}: {reason}: {detail}")

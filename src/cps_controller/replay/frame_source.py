@@ -13,6 +13,7 @@ counted by kind (error, remote, FD, extended, unknown ID). Works with any input 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Iterator
 from itertools import chain
 from typing import Any, Final
@@ -22,6 +23,8 @@ import can
 from cps_controller.canio.contract import OUTPUT_GROUPS
 from cps_controller.cycle.protocols import InputPortLike
 from cps_controller.replay.blocks import (
+    BACKWARDS_TOLERANCE_S,
+    MAX_TIMESTAMP_S,
     ORIGIN_SEARCH_FRAMES,
     TIMESTAMP_TOLERANCE_S,
     CycleBlock,
@@ -33,6 +36,9 @@ from cps_controller.replay.blocks import (
     currents_of,
     gap_warning,
     no_output_warning,
+    note_unusable,
+    timestamp_fault,
+    usable_timestamp,
 )
 from cps_controller.replay.result import OfflineResult
 from cps_controller.replay.sources import LogReadError, LogSource
@@ -90,6 +96,10 @@ class MessageSource(CycleSource):
         self.log = log
         self.block_cycles = max(1, block_cycles)
 
+    def line_number(self) -> int | None:
+        """The line the reader is at in a text log (None: binary, or no log)."""
+        return None if self.log is None else self.log.line_number
+
     def close(self) -> None:
         if self.log is not None:
             self.log.close()
@@ -105,37 +115,131 @@ class MessageSource(CycleSource):
             else:
                 code[frame_id] = _STATUS
         frames = iter(self._frames)
-        buffered, origin = _find_origin(frames, code, result)
-        if origin is None:
+        search = _OriginSearch(code, result, self.line_number)
+        search.run(frames)
+        origin, error = search.origin, search.error
+        if origin is None or search.first_s is None:
+            if error is not None:
+                raise error
             return
         result.origin_s = origin
-        walk = _Walk(context, code, result, origin, self.block_cycles)
-        yield from walk.run(chain(buffered, frames), float(buffered[0].timestamp))
+        n_start, n_buffered, lines = search.skipped, len(search.buffered), search.lines
+        line_number = self.line_number
+
+        def line_at(index: int) -> int | None:
+            if index - n_start < n_buffered:
+                return lines.get(index - n_start)  # read while the origin was searched
+            return line_number()
+
+        walk = _Walk(context, code, result, origin, self.block_cycles, line_at)
+        walk.n_start = n_start
+        # A read error met while the origin was searched: the frames before it still replay.
+        rest: Iterator[can.Message] = frames if error is None else _raising(error)
+        yield from walk.run(chain(search.buffered, rest), search.first_s)
 
 
-def _find_origin(frames: Iterator[can.Message], code: dict[int, int],
-                 result: OfflineResult) -> tuple[list[can.Message], float | None]:
-    """Buffer frames until the first recorded output frame (or the search limit)."""
-    buffered: list[can.Message] = []
-    for msg in frames:
-        buffered.append(msg)
-        if (not msg.is_error_frame and not msg.is_remote_frame and not msg.is_fd
-                and not msg.is_extended_id
-                and code.get(msg.arbitration_id, _INPUT) in (_CURRENTS, _STATUS)):
-            return buffered, float(msg.timestamp)
-        if len(buffered) >= ORIGIN_SEARCH_FRAMES:
-            break
-    if buffered:
-        result.warnings.append(no_output_warning(len(buffered)))
-        return buffered, float(buffered[0].timestamp)
-    return buffered, None
+def _raising(error: LogReadError) -> Iterator[can.Message]:
+    """No frames, then ``error`` (a read error met while the origin was searched)."""
+    raise error
+    yield  # pragma: no cover - makes this a generator
+
+
+def _is_output(msg: can.Message, code: dict[int, int]) -> bool:
+    return (not msg.is_error_frame and not msg.is_remote_frame and not msg.is_fd
+            and not msg.is_extended_id
+            and code.get(msg.arbitration_id, _INPUT) in (_CURRENTS, _STATUS))
+
+
+class _OriginSearch:
+    """Buffer frames until the first usable recorded output frame (or the search limit).
+
+    ``origin`` and ``first_s`` (the first usable frame's time, s) stay None for a log
+    without any usable frame. When none of the searched frames is usable, they are counted
+    here (``skipped`` frames, not buffered) and reading goes on to the first usable frame.
+    ``lines`` keeps the line of each buffered unusable frame (the walk counts it later, when
+    the reader has moved on). A read error ends the search: ``error``.
+    """
+
+    def __init__(self, code: dict[int, int], result: OfflineResult,
+                 line_of: Callable[[], int | None]) -> None:
+        self.code = code
+        self.result = result
+        self.line_of = line_of
+        self.buffered: list[can.Message] = []
+        self.lines: dict[int, int | None] = {}
+        self.origin: float | None = None
+        self.first_s: float | None = None
+        self.skipped = 0
+        self.error: LogReadError | None = None
+
+    def run(self, frames: Iterator[can.Message]) -> None:
+        try:
+            if self._search(frames):
+                return
+            if self.first_s is None:
+                self._skip_unusable(frames)
+        except LogReadError as err:
+            self.error = err
+        if self.first_s is None:
+            self.result.frames_read = self.skipped + len(self.buffered)
+            return
+        if self.origin is None:
+            self.result.warnings.append(no_output_warning(self.searched))
+            self.origin = self.first_s
+
+    def _search(self, frames: Iterator[can.Message]) -> bool:
+        buffered, code, lines = self.buffered, self.code, self.lines
+        latest = -math.inf
+        self.searched = 0
+        for msg in frames:
+            self.searched += 1
+            t = float(msg.timestamp)
+            if usable_timestamp(t, latest):
+                if t > latest:
+                    latest = t
+                if self.first_s is None:
+                    self.first_s = t
+                buffered.append(msg)
+                if _is_output(msg, code):
+                    self.origin = t
+                    return True
+            else:
+                lines[len(buffered)] = self.line_of()
+                buffered.append(msg)
+            if len(buffered) >= ORIGIN_SEARCH_FRAMES:
+                break
+        return False
+
+    def _skip_unusable(self, frames: Iterator[can.Message]) -> None:
+        """No searched frame is usable: count them, read on to the first usable frame."""
+        buffered, lines = self.buffered, self.lines
+        self.buffered, self.lines = [], {}
+        for index, msg in enumerate(buffered):
+            self._skip(index, float(msg.timestamp), lines.get(index))
+        self.skipped = len(buffered)
+        for msg in frames:
+            t = float(msg.timestamp)
+            if usable_timestamp(t, -math.inf):
+                self.buffered = [msg]
+                self.first_s = t
+                return
+            self._skip(self.skipped, t, self.line_of())
+            self.skipped += 1
+
+    def _skip(self, index: int, t: float, line: int | None) -> None:
+        reason = timestamp_fault(t, -math.inf)
+        assert reason is not None  # only frames usable_timestamp() refused come here
+        note_unusable(self.result, reason, index, line, t, -math.inf)
 
 
 class _Walk:
     """One pass over the frames: the grid position and the block being filled."""
 
     def __init__(self, context: SourceContext, code: dict[int, int],
-                 result: OfflineResult, origin: float, block_cycles: int) -> None:
+                 result: OfflineResult, origin: float, block_cycles: int,
+                 line_at: Callable[[int], int | None]) -> None:
+        self.line_at = line_at
+        self.n_start = 0  # frames counted before the first one walked (all unusable)
         self.context = context
         self.code = code
         self.result = result
@@ -187,6 +291,12 @@ class _Walk:
         self.resyncs.add(len(self.ks))
         return skip_to, origin + skip_to * period_s
 
+    def _unusable(self, index: int, t: float, latest: float) -> None:
+        """A frame whose timestamp cannot be used: skipped, counted by reason."""
+        reason = timestamp_fault(t, latest)
+        assert reason is not None  # the walk's inline test refused it
+        note_unusable(self.result, reason, index, self.line_at(index), t, latest)
+
     def _recorded(self, code: int, msg: can.Message, t: float, k: int) -> Recorded | None:
         """A recorded output frame of the controller, decoded (None if rejected or not
         needed); rejections are counted as ``recorded_<group>_<reason>``."""
@@ -229,14 +339,21 @@ class _Walk:
         fed: Fed | None = None
         status: list[RecordedStatus] | None = None
         got: list[Recorded] | None = None
-        n_read = 0
-        last_frame_s = origin
+        n_read = self.n_start
+        latest = -math.inf  # the latest usable frame's time
+        max_t, back_s = MAX_TIMESTAMP_S, BACKWARDS_TOLERANCE_S
         try:
             for msg in frames:
                 n_read += 1
                 t = float(msg.timestamp)
-                if t > last_frame_s:
-                    last_frame_s = t
+                if not 0.0 <= t <= max_t:  # NaN, infinite, negative, beyond any clock
+                    self._unusable(n_read - 1, t, latest)
+                    continue
+                if t > latest:
+                    latest = t
+                elif t < latest - back_s:
+                    self._unusable(n_read - 1, t, latest)
+                    continue
                 if t > deadline:  # close every cycle that is due before this frame
                     if t - t_k > max_gap_s:
                         close(k, t_k, fed, status, got)
@@ -250,7 +367,8 @@ class _Walk:
                         t_k = origin + k * period_s
                         deadline = t_k + tolerance
                     if len(self.ks) >= self.block_cycles:
-                        yield self._block(None, None, None, n_read, first_frame_s, last_frame_s)
+                        yield self._block(None, None, None, n_read, first_frame_s,
+                                          max(latest, origin))
                 if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
                     kinds[frame_kind(msg)] += 1
                     continue
@@ -282,9 +400,10 @@ class _Walk:
                         got.append(event)
         except LogReadError:
             # The cycles closed before the failure run, the frames read since are fed.
-            yield self._block(fed, status, got, n_read, first_frame_s, last_frame_s)
+            yield self._block(fed, status, got, n_read, first_frame_s, max(latest, origin))
             raise
         # The last cycle that any frame belongs to.
+        last_frame_s = max(latest, origin)
         while t_k <= last_frame_s + tolerance:
             close(k, t_k, fed, status, got)
             fed = status = got = None

@@ -33,6 +33,9 @@ class OfflineResult:
     wall_time_s: float = 0.0
     invariant_violations: int = 0
     invariant_examples: list[dict[str, object]] = field(default_factory=list)
+    #: Frames the source skipped, by reason (bad timestamps), and the first few as text.
+    unusable: Counter[str] = field(default_factory=Counter)
+    unusable_examples: list[str] = field(default_factory=list)
 
     @property
     def span_s(self) -> float:

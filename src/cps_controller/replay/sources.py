@@ -15,6 +15,14 @@ reported in :attr:`LogSource.warnings` after iteration:
 * gzip (``.asc.gz`` ...): the stream's CRC and length trailer are checked by :mod:`gzip`.
 * TRC has no end marker; reader warnings about unparseable lines are counted instead.
 
+Nothing is dropped uncounted: in a text log, a line the reader fails on (python-can's candump,
+CSV and ASC readers raise on a garbled frame line) is skipped and counted as
+``frame_line_unreadable``, the reader restarted after it; a line that gives no frame and is no
+header, comment or known event of the format (python-can's ASC reader skips those silently) is
+counted as ``line_not_a_frame`` (:attr:`LogSource.unusable`, the first few with their line
+numbers in :attr:`LogSource.unusable_examples`). A byte that is not UTF-8 is a read error: the
+file is damaged or not text at all.
+
 Not real-time safe (file I/O); used by offline replay and playback only.
 """
 
@@ -22,8 +30,10 @@ from __future__ import annotations
 
 import gzip
 import logging
+import re
 import struct
 import zlib
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any, Final
@@ -37,6 +47,7 @@ TEXT_SUFFIXES: Final = (".asc", ".log", ".trc", ".csv")
 BINARY_SUFFIXES: Final = (".blf", ".mf4")
 READ_SUFFIXES: Final = TEXT_SUFFIXES + BINARY_SUFFIXES
 MAX_WARNINGS: Final = 20  # keep the summary readable; the count is kept separately
+MAX_UNUSABLE_EXAMPLES: Final = 10
 
 #: Exceptions python-can readers are known to raise on damaged input.
 READER_ERRORS: Final = (
@@ -104,6 +115,9 @@ class _LineCounter:
     """A text-file stand-in for python-can's readers that counts lines and remembers the last.
 
     Decoding is strict UTF-8 per line so a damaged byte is reported with its line number.
+    ``pending`` holds the lines read since the source last took a frame (line number, text):
+    the lines before the one a frame came from gave none. :meth:`push_empty` hands the reader
+    one empty line first (not counted: it steers a restarted reader past its header step).
     """
 
     def __init__(self, raw: IO[bytes], path: Path) -> None:
@@ -113,6 +127,8 @@ class _LineCounter:
         self.line_number = 0
         self.last_line = b""
         self.closed = False
+        self.pending: list[tuple[int, str]] = []
+        self._pushed = False
 
     def __bool__(self) -> bool:
         return True
@@ -120,11 +136,19 @@ class _LineCounter:
     def __iter__(self) -> _LineCounter:
         return self
 
+    def push_empty(self) -> None:
+        self._pushed = True
+
     def __next__(self) -> str:
+        if self._pushed:
+            self._pushed = False
+            return "\n"
         raw_line: bytes = next(self._lines)
         self.line_number += 1
         self.last_line = raw_line
-        return raw_line.decode("utf-8")
+        text = raw_line.decode("utf-8")
+        self.pending.append((self.line_number, text))
+        return text
 
     def readline(self) -> str:
         try:
@@ -135,6 +159,23 @@ class _LineCounter:
     def close(self) -> None:
         # Readers close the file when they finish; the source closes the raw file itself.
         self.closed = True
+
+
+#: Lines of a text log that are not frames by design (headers, comments, events): not counted.
+#: Any other line that yields no frame is counted as ``line_not_a_frame``.
+_NOT_FRAMES: Final = {
+    ".asc": re.compile(
+        r"(?:$|date\s|base\s|//|(?:no\s+)?internal\s+events\s+logged|begin\s+triggerblock"
+        r"|end\s+triggerblock|[\d.]+\s+(?:start\s+of\s+measurement|(?:can\s+)?\d+\s+[a-z][\w ]*:"
+        r"|\d+\s+j1939tp\b|sv:|log\s+trigger|log\s+direct))", re.IGNORECASE),
+    ".log": re.compile(r"$"),
+    ".trc": re.compile(r"(?:$|;)"),
+    ".csv": re.compile(r"(?:$|timestamp,)"),
+}
+#: What python-can's text readers raise on one garbled line (the line is skipped, counted).
+_LINE_ERRORS: Final = (ValueError, IndexError, KeyError, TypeError, OverflowError)
+#: Readers that read a header line first when restarted: an empty line is handed to them.
+_RESTART_READS_A_LINE: Final = (".asc", ".csv")
 
 
 class _CountingWarnings(logging.Handler):
@@ -166,6 +207,9 @@ class LogSource:
         self.warnings: list[str] = []
         self.truncated = False
         self.reader_warnings = 0
+        #: Lines the reader could not use, by reason, and the first few (line number, text).
+        self.unusable: Counter[str] = Counter()
+        self.unusable_examples: list[str] = []
         self._raw: IO[bytes] | None = None
         self._lines: _LineCounter | None = None
         self._blf_header_size: int | None = None
@@ -223,6 +267,11 @@ class LogSource:
 
     # --- iteration ------------------------------------------------------------------------
 
+    @property
+    def line_number(self) -> int | None:
+        """The line last read of a text log (1-based; None for binary formats)."""
+        return None if self._lines is None else self._lines.line_number
+
     def position(self) -> str:
         """Where the reader is: ``line N`` for text formats, ``byte offset N`` otherwise."""
         if self._lines is not None:
@@ -249,9 +298,16 @@ class LogSource:
         can_log = logging.getLogger("can")
         can_log.addHandler(handler)
         try:
-            for msg in self._reader:
-                self.frames_read += 1
-                yield msg
+            if self._lines is None:
+                for msg in self._reader:
+                    self.frames_read += 1
+                    yield msg
+            else:
+                yield from self._text_frames(self._lines)
+        except UnicodeDecodeError as err:
+            raise LogReadError(self.path, self.frames_read, self.position(), (
+                f"not text ({_reason(err)}): a {self.suffix} log is text; is the file damaged "
+                "or of another format?")) from err
         except READER_ERRORS as err:
             raise LogReadError(self.path, self.frames_read, self.position(), _reason(err)) from err
         finally:
@@ -260,6 +316,51 @@ class LogSource:
             self.warnings.extend(handler.messages)
         self._check_end()
         self.close()
+
+    def _text_frames(self, lines: _LineCounter) -> Iterator[can.Message]:
+        """The frames of a text log; a line the reader fails on is counted and skipped, and
+        the reader restarted after it; lines that give no frame are counted by reason."""
+        pending = lines.pending
+        failed_at = -1
+        while True:
+            try:
+                for msg in self._reader:
+                    self.frames_read += 1
+                    if len(pending) > 1:
+                        self._not_frames(pending[:-1])
+                    pending.clear()
+                    yield msg
+                break
+            except UnicodeDecodeError:
+                raise  # not text: the file is damaged or not this format
+            except _LINE_ERRORS as err:
+                if lines.line_number == failed_at or not pending:
+                    raise  # no line consumed since the last failure: not a line's fault
+                failed_at = lines.line_number
+                self._not_frames(pending[:-1])
+                number, text = pending[-1]
+                self._note("frame_line_unreadable", number, text, _reason(err))
+                pending.clear()
+                if self.suffix in _RESTART_READS_A_LINE:
+                    lines.push_empty()
+        self._not_frames(pending)
+        pending.clear()
+
+    def _not_frames(self, pending: list[tuple[int, str]]) -> None:
+        """Lines that gave no frame: counted unless they are a header, comment or event."""
+        known = _NOT_FRAMES[self.suffix].match
+        for number, text in pending:
+            stripped = text.strip()
+            if known(stripped) is None:
+                self._note("line_not_a_frame", number, stripped, None)
+
+    def _note(self, reason: str, number: int, text: str, why: str | None) -> None:
+        self.unusable[reason] += 1
+        if len(self.unusable_examples) < MAX_UNUSABLE_EXAMPLES:
+            shown = text.strip()
+            shown = shown if len(shown) <= 80 else shown[:77] + "..."
+            self.unusable_examples.append(
+                f"line {number}: {reason}: {shown!r}" + ("" if why is None else f" ({why})"))
 
     def _check_end(self) -> None:
         if self.suffix == ".asc" and self._lines is not None:

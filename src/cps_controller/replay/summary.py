@@ -1,30 +1,41 @@
 """The replay summary: one JSON document (``--summary S.json``) and a compact printed form.
 
 Fields: log, reader (``blf-batch`` or ``python-can``), frames_read, frames_by_kind,
-contract_frames, rejections (by kind), cycles, span_s, states_sequence ([log time since origin
-s, state]), faults_seen, wall_time_s, speed_factor (log span / wall time), truncated, warnings,
-error (when the input failed midway), and for ``--compare`` the comparison (first_divergence_s,
-per-valve max/RMS current difference in mA, state_agreement_percent, fault differences, verdict).
+contract_frames, rejections (by kind), unusable (frames and lines the replay could not use and
+skipped, by reason: bad timestamps, lines that are no frame, BLF objects that are not frames)
+with unusable_examples (the first few, with frame index and line), cycles, span_s,
+states_sequence ([log time since origin s, state]), faults_seen, wall_time_s, speed_factor (log
+span / wall time), truncated, warnings, error (when the input failed midway), and for
+``--compare`` the comparison (first_divergence_s, per-valve max/RMS current difference in mA,
+state_agreement_percent, fault differences, verdict).
 """
 
 from __future__ import annotations
 
 import json
+from collections import Counter
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from cps_controller.files import atomic_path
 from cps_controller.replay.compare import fault_names
 from cps_controller.replay.offline import OfflineResult
 
+MAX_EXAMPLES: Final = 10  # unusable frames or lines named one by one
+
 
 def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
                   truncated: bool, warnings: list[str], error: str | None,
-                  reader: str = "python-can") -> dict[str, Any]:
+                  reader: str = "python-can", unusable: Mapping[str, int] | None = None,
+                  unusable_examples: Sequence[str] = ()) -> dict[str, Any]:
     """The summary document of one replay (JSON-ready); ``reader`` names the frame source
     (``blf-batch``: the native BLF reader in batches; ``python-can``: its readers, frame by
-    frame)."""
+    frame). ``unusable`` and ``unusable_examples`` are what the log reader itself could not
+    use (lines, objects), counted with the frames the source skipped."""
     speed = result.span_s / result.wall_time_s if result.wall_time_s > 0 else None
+    skipped = Counter(result.unusable)
+    skipped.update(unusable or {})
     summary: dict[str, Any] = {
         "log": str(log),
         "reader": reader,
@@ -33,6 +44,8 @@ def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
         "frames_by_kind": dict(sorted(result.frames_by_kind.items())),
         "contract_frames": dict(sorted(result.contract_frames.items())) or "none",
         "rejections": dict(sorted((k, v) for k, v in result.rejections.items() if v)),
+        "unusable": dict(sorted((k, v) for k, v in skipped.items() if v)),
+        "unusable_examples": [*unusable_examples, *result.unusable_examples][:MAX_EXAMPLES],
         "cycles": result.cycles,
         "span_s": result.span_s,
         "origin_s": result.origin_s,
@@ -81,6 +94,11 @@ def compact_text(summary: dict[str, Any]) -> str:
     ]
     if summary["truncated"]:
         lines.append("  TRUNCATED input")
+    unusable = summary.get("unusable")
+    if unusable:
+        lines.append("  not usable, skipped: "
+                     + ", ".join(f"{k} {v}" for k, v in unusable.items()))
+        lines.extend(f"    {example}" for example in summary["unusable_examples"][:5])
     lines.extend(f"  warning: {w}" for w in summary["warnings"][:10])
     if summary["error"]:
         lines.append(f"  error: {summary['error']}")
@@ -105,3 +123,16 @@ def _states_text(sequence: list[list[Any]]) -> str:
 
 def _time_text(value: float | None) -> str:
     return "none" if value is None else f"at {value:.6f} s"
+
+
+def nothing_replayed(summary: dict[str, Any], suffix: str) -> str:
+    """Why a replay ran no cycle, in one line (the log held no frame it could use)."""
+    unusable = summary["unusable"]
+    skipped = sum(unusable.values())
+    if not summary["frames_read"] and not skipped:
+        return "the log holds no frames"
+    listing = ", ".join(f"{k} {v}" for k, v in unusable.items())
+    if not summary["frames_read"]:
+        return (f"no line or object of it is a {suffix or 'log'} frame ({listing}): is it a "
+                f"{suffix or 'log'} file?")
+    return f"none of its {summary['frames_read']} frames could be used ({listing})"

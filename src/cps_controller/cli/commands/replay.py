@@ -34,16 +34,40 @@ from cps_controller.replay.offline import (
 )
 from cps_controller.replay.outputs import DISCARD
 from cps_controller.replay.playback import Player, parse_filter
-from cps_controller.replay.sources import LogReadError, LogSource, open_log
-from cps_controller.replay.summary import build_summary, compact_text, write_summary
+from cps_controller.replay.sources import LogReadError, LogSource, log_format, open_log
+from cps_controller.replay.summary import (
+    build_summary,
+    compact_text,
+    nothing_replayed,
+    write_summary,
+)
 from cps_controller.replay.writers import open_writer
 
 EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT = 0, 1, 2
 
+EPILOG = """\
+what a replay does not use (counted by reason in the summary's "unusable", the first few
+named with frame index and line):
+  a frame stamped NaN/inf, negative, after 1e10 s (year 2286), or more than 1 s
+  before the latest frame            skipped (earlier by less: used, in the open cycle)
+  a text line the reader fails on    skipped (frame_line_unreadable), reading goes on
+  a text line that is no frame       skipped (line_not_a_frame); headers, comments and
+                                     known events of the format are not counted
+  BLF objects that are not frames    skipped (blf_object_not_a_frame)
+refused (exit 2): a byte that is not UTF-8 in a text log, a BLF without its signature, a
+log with no usable frame (0 cycles), an output path that is an input.
+
+exit status: 0 done (identical with --compare), 1 --compare found a difference or the re-run
+violated a safety invariant, 2 bad input (after writing what was produced so far).
+"""
+
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
-        "replay", help="re-run the controller over a recorded CAN log, compare, or play it live")
+        "replay", help="re-run the controller over a recorded CAN log, compare, or play it live",
+        description="Re-run the controller over a recorded CAN log (offline), or play the log "
+        "onto a live bus (--realtime).", epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("log", type=Path, help="recorded log: .asc .blf .log .trc .csv (.mf4)")
     parser.add_argument("--config", type=Path, help="parameter file (needed offline)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
@@ -92,12 +116,17 @@ def run_replay(args: argparse.Namespace) -> int:
     assert log is not None  # open_cycle_source always reads from a file
     summary = build_summary(args.log, result, output=args.output, truncated=log.truncated,
                             warnings=log.warnings, error=None if error is None else str(error),
-                            reader=source.reader)
+                            reader=source.reader, unusable=log.unusable,
+                            unusable_examples=log.unusable_examples)
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(compact_text(summary))
     if error is not None:
         print(f"cps-controller replay: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if result.cycles == 0:
+        print(f"cps-controller replay: error: {args.log}: nothing replayed (0 cycles): "
+              f"{nothing_replayed(summary, log_format(args.log)[0])}", file=sys.stderr)
         return EXIT_BAD_INPUT
     status = EXIT_OK
     if args.compare:
