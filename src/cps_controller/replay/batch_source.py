@@ -82,7 +82,7 @@ class BatchSource(rules.CycleSource):
         reason = batch_unavailable(context.port, context.contract)
         if reason is not None:
             raise ValueError(f"batch replay: {reason}")
-        usable = _Usable(result)
+        usable = _Usable(result, context.recording_gap_s)
         batches = usable.batches(iter(self._batches))
         output_ids = np.array([frame_id for frame_id, (group, _name) in context.ids.items()
                                if group in OUTPUT_GROUPS], np.int64)
@@ -106,19 +106,22 @@ class BatchSource(rules.CycleSource):
 
 class _Checked(NamedTuple):
     """A batch without its unusable frames: ``frame_index`` is each kept frame's index in the
-    log, ``read`` the frames read up to the batch's end (all of them)."""
+    log, ``read`` the frames read up to the batch's end (all of them), ``gaps`` the kept
+    frames (their positions in ``batch``) that end a recording gap."""
 
     batch: FrameBatch
     frame_index: I64
     read: int
+    gaps: I64
 
 
 class _Usable:
     """Drops and counts the frames whose timestamps cannot be used (the rule of
     :mod:`cps_controller.replay.blocks`, as the per-frame walk applies it), in file order."""
 
-    def __init__(self, result: OfflineResult) -> None:
+    def __init__(self, result: OfflineResult, recording_gap_s: float) -> None:
         self.result = result
+        self.recording_gap_s = recording_gap_s
         self.latest = -math.inf  # the latest usable frame's time
         self.read = 0
 
@@ -131,7 +134,7 @@ class _Usable:
         index = np.arange(self.read, self.read + n, dtype=np.int64)
         self.read += n
         if not n:
-            return _Checked(batch, index, self.read)
+            return _Checked(batch, index, self.read, np.empty(0, np.int64))
         t = batch.timestamp
         in_range = (t >= 0.0) & (t <= rules.MAX_TIMESTAMP_S)  # False for NaN
         ranged = np.where(in_range, t, -math.inf)
@@ -141,15 +144,19 @@ class _Usable:
             np.maximum.accumulate(np.maximum(ranged[:-1], self.latest), out=before[1:])
         self.latest = max(self.latest, float(ranged.max()))
         ok = in_range & ~(t < before - rules.BACKWARDS_TOLERANCE_S)
-        if bool(ok.all()):
-            return _Checked(batch, index, self.read)
-        for i in np.flatnonzero(~ok).tolist():
+        ends_gap = ok & (t - before > self.recording_gap_s) & (before != -math.inf)
+        for i in np.flatnonzero(~ok | ends_gap).tolist():  # in file order, as the walk notes
             ts, latest = float(t[i]), float(before[i])
+            if ends_gap[i]:
+                rules.note_recording_gap(self.result, int(index[i]), latest, ts)
+                continue
             reason = rules.timestamp_fault(ts, latest)
             assert reason is not None
             rules.note_unusable(self.result, reason, int(index[i]), None, ts, latest)
-        kept = select_frames(batch, ok)
-        return _Checked(kept, index[ok], self.read)
+        if bool(ok.all()):
+            return _Checked(batch, index, self.read, np.flatnonzero(ends_gap))
+        return _Checked(select_frames(batch, ok), index[ok], self.read,
+                        np.flatnonzero(ends_gap[ok]))
 
 
 def _raising(error: LogReadError) -> Iterator[_Checked]:
@@ -314,6 +321,8 @@ class _Walk:
             else:
                 result.contract_frames[name] += count
         ks, fed, k_next, resyncs = self.grid.assign(t, checked.frame_index)
+        if checked.gaps.size:  # the checker restarts where a recording gap ends
+            resyncs = resyncs | frozenset(fed[checked.gaps].tolist())
         result.frames_read = checked.read
         n_cycles = int(ks.shape[0])
         inputs = self.feed.updates(batch, standard, fed, n_cycles)

@@ -18,6 +18,12 @@ timestamp quantisation). A frame more than ``max_gap_s`` after the current cycle
 there: that cycle runs, the cycles of the gap are skipped (a warning says how many) and the
 frame history of the invariant checker restarts.
 
+Recording gaps: a span of more than ``recording_gap_s`` without any usable frame is the log's
+own fault (the recorder lost frames or paused), not the controller's. It is noted in the
+result (:func:`note_recording_gap`: the frame after it, where it starts, how long it is) and
+the invariant checker's frame history restarts at that frame's position; the cycles of the
+gap still run (shorter than ``max_gap_s``), on the inputs the port last had.
+
 Timestamps a source cannot use: a frame stamped NaN or infinite, negative, after
 :data:`MAX_TIMESTAMP_S` (year 2286: no clock of a recording), or more than
 :data:`BACKWARDS_TOLERANCE_S` before the latest frame read so far is skipped - it runs no
@@ -52,6 +58,7 @@ DEFAULT_MAX_GAP_S: Final = 60.0
 MAX_TIMESTAMP_S: Final = 1e10  # s since the epoch (year 2286); later is no recording's clock
 BACKWARDS_TOLERANCE_S: Final = 1.0  # out-of-order frames within this are used, not skipped
 MAX_UNUSABLE_EXAMPLES: Final = 10
+MAX_RECORDING_GAPS: Final = 20  # listed one by one; all are counted
 
 Currents = tuple[float, float, float, float]
 
@@ -107,7 +114,8 @@ class SourceContext:
     """What a source needs from the replay: the grid, the contract and the input port.
 
     ``ids`` maps the contract's 11-bit IDs to ``(group, message name)``; recorded currents are
-    decoded only with ``compare``; ``port`` is the engine's input port (the per-frame source
+    decoded only with ``compare``; ``recording_gap_s`` (s) is the longest frame-free span
+    that is not a recording gap; ``port`` is the engine's input port (the per-frame source
     feeds it, the batch source loads it).
     """
 
@@ -117,6 +125,7 @@ class SourceContext:
     contract: Contract
     port: InputPortLike
     ids: dict[int, tuple[str, str]]
+    recording_gap_s: float = math.inf
 
 
 class CycleSource(ABC):
@@ -198,3 +207,14 @@ def note_unusable(result: OfflineResult, reason: str, frame_index: int, line: in
     if reason == "timestamp_backwards":
         detail += f", {latest - t:.6f} s before the latest frame ({latest!r} s)"
     result.unusable_examples.append(f"{where}: {reason}: {detail}")
+
+
+def note_recording_gap(result: OfflineResult, frame_index: int, from_s: float,
+                       to_s: float) -> None:
+    """A recording gap: no usable frame from ``from_s`` until frame ``frame_index`` at
+    ``to_s`` (s, log clock). Counted, the longest kept, the first few listed."""
+    length_s = to_s - from_s
+    result.recording_gap_count += 1
+    result.longest_recording_gap_s = max(result.longest_recording_gap_s, length_s)
+    if len(result.recording_gaps) < MAX_RECORDING_GAPS:
+        result.recording_gaps.append((frame_index, from_s, length_s))

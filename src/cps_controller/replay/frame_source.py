@@ -36,6 +36,7 @@ from cps_controller.replay.blocks import (
     currents_of,
     gap_warning,
     no_output_warning,
+    note_recording_gap,
     note_unusable,
     timestamp_fault,
     usable_timestamp,
@@ -342,6 +343,8 @@ class _Walk:
         n_read = self.n_start
         latest = -math.inf  # the latest usable frame's time
         max_t, back_s = MAX_TIMESTAMP_S, BACKWARDS_TOLERANCE_S
+        recording_gap_s = context.recording_gap_s
+        gap = False  # this frame ends a recording gap: the checker restarts at its position
         try:
             for msg in frames:
                 n_read += 1
@@ -350,6 +353,9 @@ class _Walk:
                     self._unusable(n_read - 1, t, latest)
                     continue
                 if t > latest:
+                    if t - latest > recording_gap_s and latest != -math.inf:
+                        note_recording_gap(result, n_read - 1, latest, t)
+                        gap = True
                     latest = t
                 elif t < latest - back_s:
                     self._unusable(n_read - 1, t, latest)
@@ -369,6 +375,9 @@ class _Walk:
                     if len(self.ks) >= self.block_cycles:
                         yield self._block(None, None, None, n_read, first_frame_s,
                                           max(latest, origin))
+                if gap:
+                    self.resyncs.add(len(self.ks))
+                    gap = False
                 if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
                     kinds[frame_kind(msg)] += 1
                     continue

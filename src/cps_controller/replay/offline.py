@@ -63,7 +63,11 @@ from cps_controller.replay.outputs import (
     OutputStage,
     output_stage,
 )
-from cps_controller.replay.result import MAX_STATE_CHANGES, OfflineResult
+from cps_controller.replay.result import (
+    MAX_RECORDED_STATUS_EXAMPLES,
+    MAX_STATE_CHANGES,
+    OfflineResult,
+)
 
 __all__ = ["DEFAULT_MAX_GAP_S", "OfflineReplay", "OfflineResult", "ReplayParts"]
 
@@ -118,8 +122,12 @@ class OfflineReplay:
                  max_gap_s: float = DEFAULT_MAX_GAP_S,
                  progress: Callable[[float], None] | None = None,
                  clock: Callable[[], float] = time.perf_counter,
-                 strict_invariants: bool = False) -> None:
+                 strict_invariants: bool = False,
+                 recording_gap_s: float | None = None) -> None:
         self.parts = parts
+        # A frame-free span longer than two status periods is the recording's gap (s).
+        self.recording_gap_s = (2.0 * parts.status_period_s if recording_gap_s is None
+                                else recording_gap_s)
         self.strict_invariants = strict_invariants
         factory = parts.invariant_checker
         self.checker: InvariantChecker | None = None if factory is None else factory()
@@ -139,7 +147,8 @@ class OfflineReplay:
         self.comparator = Comparator() if self.compare else None
         self.result = result = OfflineResult()
         context = SourceContext(parts.period_s, self.max_gap_s, self.compare, parts.contract,
-                                parts.input_port, frame_ids(parts.contract))
+                                parts.input_port, frame_ids(parts.contract),
+                                self.recording_gap_s)
         run = _Run(self, output_stage(parts.output_port, parts.contract, sink, self.compare),
                    result)
         # The cycle loop allocates a few objects per cycle; with the set-up's objects (DBC,
@@ -199,6 +208,12 @@ class _Run:
         self.status_period_ns = round(parts.status_period_s * 1e9)
         self.status_seen = False  # the log has shown a recorded status frame
         self.status_cycles: set[int] = set()  # recorded status cycles not yet run
+        # The recording's own status grid, judged apart from the controller (the checker's
+        # bounds: consecutive status frames floor(P/T)..ceil(P/T) cycles apart).
+        self.status_min_gap = max(1, self.status_period_ns // self.period_ns)
+        self.status_max_gap = max(1, -(-self.status_period_ns // self.period_ns))
+        self.last_recorded_status: int | None = None
+        self.recording_resyncs: set[int] = set()  # cycles the checker restarts before
         self.overruns = 0  # the latest recorded overrun count
         self.faults_seen = 0
         self.cycles_run = 0
@@ -239,7 +254,7 @@ class _Run:
                 apply(update)
             if statuses is not None:
                 seen = True  # from here on the re-run follows the recording's status grid
-                overruns = _follow(statuses, status_cycles)
+                overruns = self._follow(statuses)
             inputs = snapshot(k, t_k)
             stepped = step(state, inputs)
             state = stepped.state
@@ -268,10 +283,36 @@ class _Run:
             apply(block.inputs[n])
         if block.statuses[n] is not None:
             seen = True
-            overruns = _follow(block.statuses[n], status_cycles)  # type: ignore[arg-type]
+            overruns = self._follow(block.statuses[n])  # type: ignore[arg-type]
         self.state, self.last_state, self.faults_seen = state, last_state, faults
         self.status_seen, self.overruns = seen, overruns
         return inputs_list, outputs_list, sends, status_overruns
+
+    def _follow(self, statuses: list[RecordedStatus]) -> int:
+        """Recorded status frames read before a cycle: the cycles not yet run join the re-run's
+        status grid; returns the overrun count of the last one.
+
+        The re-run then sends its status frames where the recording has them, so a recorded
+        status off its period (one lost by the recorder, a gap) is the log's timing, not the
+        controller's: it is counted in the result, and the checker's frame history restarts
+        at that cycle instead of reporting a status-period violation.
+        """
+        status_cycles, result = self.status_cycles, self.result
+        for event in statuses:
+            if not event.fresh:
+                continue
+            cycle = event.cycle
+            status_cycles.add(cycle)
+            last = self.last_recorded_status
+            if last is not None and not self.status_min_gap <= cycle - last <= self.status_max_gap:
+                result.recorded_status_off_period += 1
+                if len(result.recorded_status_examples) < MAX_RECORDED_STATUS_EXAMPLES:
+                    result.recorded_status_examples.append(
+                        f"cycle {cycle}: the recorded status {cycle - last} cycles after the "
+                        f"previous one (period {self.status_min_gap}..{self.status_max_gap})")
+                self.recording_resyncs.add(cycle)
+            self.last_recorded_status = cycle
+        return statuses[-1].overruns
 
     def _check(self, block: CycleBlock, inputs: list[Inputs], outputs: list[Outputs],
                sends: list[bool], emitted: Emitted) -> None:
@@ -281,11 +322,12 @@ class _Run:
             return
         check, check_frame = checker.check, checker.check_frame
         currents_frame, status_frame = emitted.currents_frame, emitted.status_frame
-        resyncs = block.resyncs
+        resyncs, recording = block.resyncs, self.recording_resyncs
         status_index = 0
         for j, k in enumerate(block.ks):
-            if resyncs and j in resyncs:
+            if (resyncs and j in resyncs) or (recording and k in recording):
                 checker.resync()
+                recording.discard(k)
             check(k, inputs[j], outputs[j])
             check_frame(k, currents_frame(j))
             if sends[j]:
@@ -307,15 +349,6 @@ class _Run:
                 _to_comparator(comparator, recorded)
             rerun(k, t_k, currents, int(out.state), int(out.fault_flags) & 0xFFFF)
         _to_comparator(comparator, block.recorded[len(block.ks)] or ())
-
-
-def _follow(statuses: list[RecordedStatus], status_cycles: set[int]) -> int:
-    """Recorded status frames read before a cycle: the cycles not yet run join the re-run's
-    status grid; returns the overrun count of the last one."""
-    for event in statuses:
-        if event.fresh:
-            status_cycles.add(event.cycle)
-    return statuses[-1].overruns
 
 
 def _to_comparator(comparator: Comparator,

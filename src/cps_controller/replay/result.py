@@ -9,6 +9,7 @@ from typing import Final
 from cps_controller.replay.compare import CompareResult
 
 MAX_STATE_CHANGES: Final = 1000  # the summary lists this many, then counts
+MAX_RECORDED_STATUS_EXAMPLES: Final = 10
 
 
 @dataclass
@@ -36,6 +37,14 @@ class OfflineResult:
     #: Frames the source skipped, by reason (bad timestamps), and the first few as text.
     unusable: Counter[str] = field(default_factory=Counter)
     unusable_examples: list[str] = field(default_factory=list)
+    #: The log's own timing: frame-free spans longer than the recording-gap limit (count,
+    #: longest s, the first few as (frame index after it, start s, length s)) and recorded
+    #: status frames off their period (count, the first few as text). Not the controller's.
+    recording_gap_count: int = 0
+    longest_recording_gap_s: float = 0.0
+    recording_gaps: list[tuple[int, float, float]] = field(default_factory=list)
+    recorded_status_off_period: int = 0
+    recorded_status_examples: list[str] = field(default_factory=list)
 
     @property
     def span_s(self) -> float:

@@ -3,7 +3,9 @@
 Fields: log, reader (``blf-batch`` or ``python-can``), frames_read, frames_by_kind,
 contract_frames, rejections (by kind), unusable (frames and lines the replay could not use and
 skipped, by reason: bad timestamps, lines that are no frame, BLF objects that are not frames)
-with unusable_examples (the first few, with frame index and line), cycles, span_s,
+with unusable_examples (the first few, with frame index and line), recording_timing (the log's
+own timing faults, judged apart from the controller: recording gaps with where and how long,
+recorded status frames off their period), cycles, span_s,
 states_sequence ([log time since origin s, state]), faults_seen, wall_time_s, speed_factor (log
 span / wall time), truncated, warnings, error (when the input failed midway), and for
 ``--compare`` the comparison (first_divergence_s, per-valve max/RMS current difference in mA,
@@ -52,6 +54,7 @@ def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
         "states_sequence": [[t, s] for t, s in result.states_sequence],
         "states_changes_not_listed": result.states_changes_dropped,
         "faults_seen": fault_names(result.faults_seen),
+        "recording_timing": _recording_timing(result),
         "invariant_violations": result.invariant_violations,
         "invariant_examples": result.invariant_examples,
         "frames_written": result.frames_written,
@@ -64,6 +67,22 @@ def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
     if result.compare is not None:
         summary["compare"] = result.compare.as_dict()
     return summary
+
+
+def _recording_timing(result: OfflineResult) -> dict[str, Any]:
+    """The log's own timing faults, apart from the controller's: recording gaps (the frame
+    after each, where it starts since the origin s, how long s) and recorded status frames off
+    their period."""
+    origin = result.origin_s or 0.0
+    return {
+        "gaps": result.recording_gap_count,
+        "longest_gap_s": result.longest_recording_gap_s,
+        "gap_examples": [{"frame": index, "at_s": round(start - origin, 9),
+                          "length_s": round(length, 9)}
+                         for index, start, length in result.recording_gaps],
+        "status_off_period": result.recorded_status_off_period,
+        "status_examples": list(result.recorded_status_examples),
+    }
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
@@ -94,6 +113,16 @@ def compact_text(summary: dict[str, Any]) -> str:
     ]
     if summary["truncated"]:
         lines.append("  TRUNCATED input")
+    timing = summary.get("recording_timing")
+    if timing and (timing["gaps"] or timing["status_off_period"]):
+        gaps = timing["gap_examples"]
+        first = (f"; first at {gaps[0]['at_s']:.3f} s before frame {gaps[0]['frame']}, "
+                 f"{gaps[0]['length_s']:.3f} s" if gaps else "")
+        lines.append(
+            f"  the recording's own timing (not the controller's): {timing['gaps']} recording "
+            f"gaps (longest {timing['longest_gap_s']:.3f} s{first}); "
+            f"{timing['status_off_period']} recorded status frames off their period"
+            + (f" (first: {timing['status_examples'][0]})" if timing["status_examples"] else ""))
     unusable = summary.get("unusable")
     if unusable:
         lines.append("  not usable, skipped: "

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -57,6 +58,11 @@ named with frame index and line):
 refused (exit 2): a byte that is not UTF-8 in a text log, a BLF without its signature, a
 log with no usable frame (0 cycles), an output path that is an input.
 
+the log's own timing is judged apart from the controller: a span without any frame longer
+than --recording-gap-s is a recording gap (where, how long), a recorded status frame off its
+period is the recording's; neither is a safety invariant violation, and the invariant
+checker's frame history restarts there.
+
 exit status: 0 done (identical with --compare), 1 --compare found a difference or the re-run
 violated a safety invariant, 2 bad input (after writing what was produced so far).
 """
@@ -78,6 +84,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         help="compare with the recorded controller outputs (exit 1 if different)")
     parser.add_argument("--max-gap-s", type=float, default=DEFAULT_MAX_GAP_S,
                         help="log gaps longer than this are skipped, not cycled through")
+    parser.add_argument("--recording-gap-s", type=_positive_s, default=None, metavar="S",
+                        help="a span without any frame longer than this is a recording gap: "
+                        "reported as the log's, the invariants restart after it (default: two "
+                        "status periods)")
     live = parser.add_argument_group("live playback")
     live.add_argument("--realtime", action="store_true", help="play onto a live bus")
     live.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, remote")
@@ -87,6 +97,16 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     live.add_argument("--filter", dest="id_filter", metavar="IDS",
                       help="only these IDs, comma separated (0x123,0x124)")
     parser.set_defaults(func=run_replay)
+
+
+def _positive_s(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected seconds > 0, e.g. 0.05")
+    return value
 
 
 def run_replay(args: argparse.Namespace) -> int:
@@ -152,7 +172,8 @@ def _rerun(args: argparse.Namespace, parts: ReplayParts, source: MessageSource |
     assert log is not None  # open_cycle_source always reads from a file
     progress = ProgressBar(1.0, f"replay {args.log.name}")
     replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
-                           progress=lambda _t: progress.update(log.fraction_read()))
+                           progress=lambda _t: progress.update(log.fraction_read()),
+                           recording_gap_s=args.recording_gap_s)
     error: LogReadError | None = None
     writer = None if output is None else open_writer(output, shown_as=args.output)
     try:
