@@ -144,20 +144,29 @@ def test_each_foreign_log_replays_with_a_truthful_summary(
         tmp_path: Path, stand_in: None, name: str) -> None:
     """A foreign log replays without a crash; the summary counts what the reader yields."""
     path = FOREIGN / name
-    expected = list(can.LogReader(path))
-    status, summary = run_cli(tmp_path, path)
-    assert status == 0
-    assert summary["frames_read"] == len(expected)
-    kinds = summary["frames_by_kind"]
-    assert isinstance(kinds, dict)
-    assert sum(kinds.values()) == len(expected)
-    assert kinds.get("error", 0) == sum(m.is_error_frame for m in expected)
-    assert summary["contract_frames"] == "none"
+    every = list(can.LogReader(path))
+    channels = sorted({str(m.channel) for m in every})
+    if len(channels) > 1:
+        # A replay takes one channel: without --channel, exit 2 naming them; then each.
+        status, _summary = run_cli(tmp_path, path)
+        assert status == 2
+    for channel in channels:
+        expected = [m for m in every if str(m.channel) == channel]
+        status, summary = run_cli(tmp_path, path,
+                                  *(["--channel", channel] if len(channels) > 1 else []))
+        assert status == 0
+        assert summary["frames_read"] == len(expected)
+        kinds = summary["frames_by_kind"]
+        assert isinstance(kinds, dict)
+        assert sum(kinds.values()) == len(expected)
+        assert kinds.get("error", 0) == sum(m.is_error_frame for m in expected)
+        assert summary["contract_frames"] == "none"
 
 
 @pytest.mark.skipif(not FOREIGN.exists(), reason="../shared/foreign_logs not present")
 def test_compare_on_a_foreign_log_is_bad_input(tmp_path: Path, stand_in: None) -> None:
     """--compare on a log without recorded controller outputs exits 2."""
-    status, summary = run_cli(tmp_path, FOREIGN / "test_CanMessage.asc", "--compare")
+    status, summary = run_cli(tmp_path, FOREIGN / "test_CanMessage.asc", "--compare",
+                              "--channel", "0")
     assert status == 2
     assert summary["compare"]["verdict"] == "nothing_to_compare"  # type: ignore[index]

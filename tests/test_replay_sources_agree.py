@@ -357,9 +357,15 @@ def test_both_sources_agree_on_each_foreign_log(tmp_path: Path, log: Path) -> No
         blf = tmp_path / "foreign.blf"
         if to_blf(log, blf) == 0:
             pytest.skip("no frames")
-    runs = run_all(blf, lambda: build_parts(cfg), compare=False)
-    assert_all_same(runs)
-    assert sum(runs[1].result.frames_by_kind.values()) == len(list(can.LogReader(blf)))
+    # A replay takes one CAN channel: each of the log's channels in turn.
+    channels = sorted({str(m.channel) for m in can.LogReader(blf)})
+    total = 0
+    for channel in channels:
+        runs = run_all(blf, lambda: build_parts(cfg), compare=False, channel=channel)
+        assert_all_same(runs)
+        assert runs[1].result.channels == runs[0].result.channels
+        total += sum(runs[1].result.frames_by_kind.values())
+    assert total == len(list(can.LogReader(blf)))
 
 
 class _FeedOnly:

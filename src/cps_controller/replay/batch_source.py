@@ -23,8 +23,10 @@ a DBC the batch codecs do not fit); the caller then reads the log frame by frame
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from itertools import chain
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -42,9 +44,15 @@ from cps_controller.canio.port import InputPort, PortUpdate
 from cps_controller.replay import blocks as rules
 from cps_controller.replay.blf_batch import BlfBatchSource
 from cps_controller.replay.blf_objects import KIND_NAMES, STANDARD, FrameBatch, select_frames
-from cps_controller.replay.blocks import CycleBlock, Recorded, RecordedCurrents, RecordedStatus
+from cps_controller.replay.blocks import (
+    CycleBlock,
+    Recorded,
+    RecordedCurrents,
+    RecordedStatus,
+    channel_value,
+)
 from cps_controller.replay.result import OfflineResult
-from cps_controller.replay.sources import LogReadError
+from cps_controller.replay.sources import LogChannelError, LogReadError
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -83,7 +91,9 @@ class BatchSource(rules.CycleSource):
         if reason is not None:
             raise ValueError(f"batch replay: {reason}")
         usable = _Usable(result, context.recording_gap_s)
-        batches = usable.batches(iter(self._batches))
+        path = Path("(batches)") if self.log is None else self.log.path
+        batches = usable.batches(_one_channel(iter(self._batches), context.channel, result,
+                                              path))
         output_ids = np.array([frame_id for frame_id, (group, _name) in context.ids.items()
                                if group in OUTPUT_GROUPS], np.int64)
         buffered, origin, error = _find_origin(batches, output_ids, result)
@@ -102,6 +112,47 @@ class BatchSource(rules.CycleSource):
             else:
                 result.frames_read = checked.read
         yield walk.last_block()
+
+
+def _one_channel(batches: Iterator[FrameBatch], selected: str | None, result: OfflineResult,
+                 path: Path) -> Iterator[FrameBatch]:
+    """The frames of one CAN channel, batch by batch (the per-frame source's rule); every
+    frame is counted by channel in ``result.channels``."""
+    counts = result.channels
+    channel: int | str | None = None if selected is None else channel_value(selected)
+    for batch in batches:
+        if not batch.frames:
+            continue
+        if channel is None:
+            channel = int(batch.channel[0])
+        keep = batch.channel == channel if isinstance(channel, int) else np.zeros(
+            batch.frames, np.bool_)
+        taken = int(np.count_nonzero(keep))
+        counts[str(channel)] += taken
+        if taken == batch.frames:
+            yield batch
+            continue
+        others, numbers = np.unique(batch.channel[~keep], return_counts=True)
+        if selected is None:
+            _refuse_mixed(batches, counts, others, numbers, path)
+        for other, number in zip(others.tolist(), numbers.tolist(), strict=True):
+            counts[str(other)] += number
+        yield select_frames(batch, keep)
+
+
+def _refuse_mixed(batches: Iterator[FrameBatch], counts: Counter[str], others: I64,
+                  numbers: I64, path: Path) -> None:
+    """A second channel without a choice: count the rest of the log by channel, refuse."""
+    complete = True
+    try:
+        for batch in chain([None], batches):
+            if batch is not None:
+                others, numbers = np.unique(batch.channel, return_counts=True)
+            for other, number in zip(others.tolist(), numbers.tolist(), strict=True):
+                counts[str(other)] += number
+    except LogReadError:
+        complete = False
+    raise LogChannelError(path, dict(sorted(counts.items())), complete)
 
 
 class _Checked(NamedTuple):

@@ -60,7 +60,7 @@ class FrameBatch(NamedTuple):
     ``kind`` is STANDARD/ERROR/REMOTE/FD/EXTENDED (a frame is an error frame before it is
     remote, remote before FD, FD before extended); ``dlc`` is python-can's ``msg.dlc``,
     ``length`` is ``len(msg.data)`` and ``word`` the first ``min(length, 8)`` data bytes as a
-    little-endian integer.
+    little-endian integer; ``channel`` is python-can's ``msg.channel`` (the BLF channel - 1).
     """
 
     timestamp: F64
@@ -69,6 +69,7 @@ class FrameBatch(NamedTuple):
     dlc: I64
     length: I64
     word: U64
+    channel: I64
 
     @property
     def frames(self) -> int:
@@ -78,13 +79,14 @@ class FrameBatch(NamedTuple):
 
 def empty_batch() -> FrameBatch:
     return FrameBatch(np.empty(0, np.float64), np.empty(0, np.int64), np.empty(0, np.uint8),
-                      np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.uint64))
+                      np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.uint64),
+                      np.empty(0, np.int64))
 
 
 def select_frames(batch: FrameBatch, keep: npt.NDArray[np.bool_]) -> FrameBatch:
     """The frames of ``batch`` where ``keep`` is True, in order."""
     return FrameBatch(batch.timestamp[keep], batch.arbitration_id[keep], batch.kind[keep],
-                      batch.dlc[keep], batch.length[keep], batch.word[keep])
+                      batch.dlc[keep], batch.length[keep], batch.word[keep], batch.channel[keep])
 
 
 def concat_batches(batches: list[FrameBatch]) -> FrameBatch:
@@ -94,7 +96,8 @@ def concat_batches(batches: list[FrameBatch]) -> FrameBatch:
     if not batches:
         return empty_batch()
     columns = [np.concatenate(column) for column in zip(*batches, strict=True)]
-    return FrameBatch(columns[0], columns[1], columns[2], columns[3], columns[4], columns[5])
+    return FrameBatch(columns[0], columns[1], columns[2], columns[3], columns[4], columns[5],
+                      columns[6])
 
 
 class ObjectDataError(Exception):
@@ -117,10 +120,10 @@ def _seconds(ticks: int, flags: int, start_s: float) -> float:
 
 def _run_dtype(header_bytes: int, stride: int) -> np.dtype[np.void]:
     return np.dtype({
-        "names": ["ts_flags", "ticks", "flags", "dlc", "can_id", "data"],
-        "formats": ["<u4", "<u8", "u1", "u1", "<u4", "<u8"],
-        "offsets": [16, 24, header_bytes + 2, header_bytes + 3, header_bytes + 4,
-                    header_bytes + 8],
+        "names": ["ts_flags", "ticks", "channel", "flags", "dlc", "can_id", "data"],
+        "formats": ["<u4", "<u8", "<u2", "u1", "u1", "<u4", "<u8"],
+        "offsets": [16, 24, header_bytes, header_bytes + 2, header_bytes + 3,
+                    header_bytes + 4, header_bytes + 8],
         "itemsize": stride,
     })
 
@@ -130,14 +133,15 @@ class _Pieces:
 
     def __init__(self) -> None:
         self.parts: list[FrameBatch] = []
-        self._rows: list[tuple[float, int, int, int, int, int]] = []
+        self._rows: list[tuple[float, int, int, int, int, int, int]] = []
 
-    def row(self, timestamp: float, arbitration_id: int, kind: int, dlc: int, data: bytes) -> None:
+    def row(self, timestamp: float, arbitration_id: int, kind: int, dlc: int, data: bytes,
+            channel: int) -> None:
         if kind == REMOTE:
             data = b""  # can.Message drops a remote frame's data
         length = len(data)
         self._rows.append((timestamp, arbitration_id, kind, dlc, length,
-                           int.from_bytes(data[:8], "little")))
+                           int.from_bytes(data[:8], "little"), channel - 1))
 
     def run(self, batch: FrameBatch) -> None:
         self._flush_rows()
@@ -146,10 +150,11 @@ class _Pieces:
     def _flush_rows(self) -> None:
         if not self._rows:
             return
-        ts, ids, kinds, dlcs, lengths, words = zip(*self._rows, strict=True)
+        ts, ids, kinds, dlcs, lengths, words, channels = zip(*self._rows, strict=True)
         self.parts.append(FrameBatch(
             np.array(ts, np.float64), np.array(ids, np.int64), np.array(kinds, np.uint8),
-            np.array(dlcs, np.int64), np.array(lengths, np.int64), np.array(words, np.uint64)))
+            np.array(dlcs, np.int64), np.array(lengths, np.int64), np.array(words, np.uint64),
+            np.array(channels, np.int64)))
         self._rows = []
 
     def batch(self) -> FrameBatch:
@@ -224,23 +229,23 @@ def _scalar_object(pieces: _Pieces, data: bytes, body: int, obj_type: int, obj_s
     Raises struct.error when the object is cut short."""
     ticks, ts_flags, start_s = stamp
     if obj_type in (CAN_MESSAGE, CAN_MESSAGE2):
-        _channel, flags, dlc, can_id, can_data = CAN_MSG.unpack_from(data, body)
+        channel, flags, dlc, can_id, can_data = CAN_MSG.unpack_from(data, body)
         kind = (EXTENDED if can_id & EXT_FLAG else STANDARD)
         if flags & REMOTE_FLAG:
             kind = REMOTE
         pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF, kind, dlc,
-                   can_data[:dlc])
+                   can_data[:dlc], channel)
     elif obj_type == CAN_ERROR_EXT_TYPE:
         members = CAN_ERROR_EXT.unpack_from(data, body)
         dlc, can_id, can_data = members[5], members[7], members[9]
         pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF, ERROR, dlc,
-                   can_data[:dlc])
+                   can_data[:dlc], members[0])
     elif obj_type == CAN_FD_MESSAGE:
-        (_channel, flags, dlc, can_id, _fl, _bc, fd_flags, valid,
+        (channel, flags, dlc, can_id, _fl, _bc, fd_flags, valid,
          can_data) = CAN_FD_MSG.unpack_from(data, body)
         pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF,
                    _fd_kind(bool(flags & REMOTE_FLAG), bool(fd_flags & 0x1), can_id),
-                   _DLC_TO_LEN[dlc] if dlc < 16 else 64, can_data[:valid])
+                   _DLC_TO_LEN[dlc] if dlc < 16 else 64, can_data[:valid], channel)
     elif obj_type == CAN_FD_MESSAGE_64:
         members = CAN_FD_MSG_64.unpack_from(data, body)
         dlc, valid, can_id, fd_flags = members[1], members[2], members[4], members[6]
@@ -251,7 +256,7 @@ def _scalar_object(pieces: _Pieces, data: bytes, body: int, obj_type: int, obj_s
         payload = data[start:start + max(field_length, 0)].ljust(valid, b"\x00")
         pieces.row(_seconds(ticks, ts_flags, start_s), can_id & 0x1FFFFFFF,
                    _fd_kind(bool(fd_flags & 0x0010), bool(fd_flags & 0x1000), can_id),
-                   _DLC_TO_LEN[dlc] if dlc < 16 else 64, payload)
+                   _DLC_TO_LEN[dlc] if dlc < 16 else 64, payload, members[0])
     elif skipped is not None:
         skipped[f"type {obj_type}"] += 1
 
@@ -313,6 +318,7 @@ def _try_run(data: bytes, view: U8, pos: int, obj_size: int, header_bytes: int,
     if bool(short.any()):
         keep = (np.uint64(1) << (length[short] * 8).astype(np.uint64)) - np.uint64(1)
         word[short] &= keep
-    batch = FrameBatch(seconds, can_id & 0x1FFFFFFF, kind, dlc, length, word)
+    batch = FrameBatch(seconds, can_id & 0x1FFFFFFF, kind, dlc, length, word,
+                       records["channel"].astype(np.int64) - 1)
     # python-can's next search starts at the end of the last object of the run.
     return batch, pos + (n - 1) * stride + obj_size

@@ -18,6 +18,13 @@ timestamp quantisation). A frame more than ``max_gap_s`` after the current cycle
 there: that cycle runs, the cycles of the gap are skipped (a warning says how many) and the
 frame history of the invariant checker restarts.
 
+Channels: a replay takes the frames of one CAN channel (as python-can numbers it: ASC and
+BLF channel 1 is ``0``, candump's ``can0`` stays ``can0``). With ``channel`` given, frames of
+other channels are skipped before any rule here sees them (counted by channel in the result's
+``channels``; frame indices then count the chosen channel's frames); without it, a second
+channel is an error (:class:`~cps_controller.replay.sources.LogChannelError`, after the rest
+of the log was counted by channel) rather than two buses mixed into one.
+
 Recording gaps: a span of more than ``recording_gap_s`` without any usable frame is the log's
 own fault (the recorder lost frames or paused), not the controller's. It is noted in the
 result (:func:`note_recording_gap`: the frame after it, where it starts, how long it is) and
@@ -115,7 +122,8 @@ class SourceContext:
 
     ``ids`` maps the contract's 11-bit IDs to ``(group, message name)``; recorded currents are
     decoded only with ``compare``; ``recording_gap_s`` (s) is the longest frame-free span
-    that is not a recording gap; ``port`` is the engine's input port (the per-frame source
+    that is not a recording gap; ``channel`` the CAN channel to take (None: the log's only
+    one); ``port`` is the engine's input port (the per-frame source
     feeds it, the batch source loads it).
     """
 
@@ -126,6 +134,7 @@ class SourceContext:
     port: InputPortLike
     ids: dict[int, tuple[str, str]]
     recording_gap_s: float = math.inf
+    channel: str | None = None
 
 
 class CycleSource(ABC):
@@ -218,3 +227,10 @@ def note_recording_gap(result: OfflineResult, frame_index: int, from_s: float,
     result.longest_recording_gap_s = max(result.longest_recording_gap_s, length_s)
     if len(result.recording_gaps) < MAX_RECORDING_GAPS:
         result.recording_gaps.append((frame_index, from_s, length_s))
+
+
+def channel_value(channel: str) -> int | str:
+    """A ``--channel`` text as python-can's readers give ``msg.channel``: digits as an int
+    (ASC, BLF, TRC, candump ``1``), anything else as the text (candump ``can0``)."""
+    text = channel.strip()
+    return int(text) if text.isdigit() else text

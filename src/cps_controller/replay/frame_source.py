@@ -14,8 +14,10 @@ counted by kind (error, remote, FD, extended, unknown ID). Works with any input 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from itertools import chain
+from pathlib import Path
 from typing import Any, Final
 
 import can
@@ -33,6 +35,7 @@ from cps_controller.replay.blocks import (
     RecordedCurrents,
     RecordedStatus,
     SourceContext,
+    channel_value,
     currents_of,
     gap_warning,
     no_output_warning,
@@ -42,7 +45,7 @@ from cps_controller.replay.blocks import (
     usable_timestamp,
 )
 from cps_controller.replay.result import OfflineResult
-from cps_controller.replay.sources import LogReadError, LogSource
+from cps_controller.replay.sources import LogChannelError, LogReadError, LogSource
 
 BLOCK_CYCLES: Final = 4096  # cycles handed to the engine at once
 
@@ -97,6 +100,9 @@ class MessageSource(CycleSource):
         self.log = log
         self.block_cycles = max(1, block_cycles)
 
+    def _path(self) -> Path:
+        return Path("(frames)") if self.log is None else self.log.path
+
     def line_number(self) -> int | None:
         """The line the reader is at in a text log (None: binary, or no log)."""
         return None if self.log is None else self.log.line_number
@@ -115,7 +121,7 @@ class MessageSource(CycleSource):
                 code[frame_id] = _CURRENTS
             else:
                 code[frame_id] = _STATUS
-        frames = iter(self._frames)
+        frames = _one_channel(iter(self._frames), context.channel, result, self._path())
         search = _OriginSearch(code, result, self.line_number)
         search.run(frames)
         origin, error = search.origin, search.error
@@ -137,6 +143,49 @@ class MessageSource(CycleSource):
         # A read error met while the origin was searched: the frames before it still replay.
         rest: Iterator[can.Message] = frames if error is None else _raising(error)
         yield from walk.run(chain(search.buffered, rest), search.first_s)
+
+
+def _one_channel(frames: Iterator[can.Message], selected: str | None, result: OfflineResult,
+                 path: Path) -> Iterator[can.Message]:
+    """The frames of one CAN channel (the rule of :mod:`cps_controller.replay.blocks`);
+    every frame is counted by channel in ``result.channels``."""
+    counts = result.channels
+    taken = 0
+    if selected is None:
+        first = next(frames, None)
+        if first is None:
+            return
+        channel = first.channel
+        frames = chain([first], frames)
+    else:
+        channel = channel_value(selected)
+    try:
+        for msg in frames:
+            ch = msg.channel
+            if ch != channel:
+                if selected is None:
+                    counts[str(channel)] += taken
+                    taken = 0
+                    _refuse_mixed(msg, frames, counts, path)
+                counts[str(ch)] += 1
+                continue
+            taken += 1
+            yield msg
+    finally:
+        counts[str(channel)] += taken
+
+
+def _refuse_mixed(msg: can.Message, frames: Iterator[can.Message], counts: Counter[str],
+                  path: Path) -> None:
+    """A second channel without a choice: count the rest of the log by channel, refuse."""
+    counts[str(msg.channel)] += 1
+    complete = True
+    try:
+        for other in frames:
+            counts[str(other.channel)] += 1
+    except LogReadError:
+        complete = False
+    raise LogChannelError(path, dict(sorted(counts.items())), complete)
 
 
 def _raising(error: LogReadError) -> Iterator[can.Message]:

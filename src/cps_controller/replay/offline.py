@@ -115,7 +115,10 @@ class OfflineReplay:
     ``can.Message`` (read frame by frame); ``out`` a frame sink (``write`` and
     ``write_batch``, e.g. a :class:`~cps_controller.replay.writers.FrameWriter`) or a callable
     taking every output frame in order. ``progress(time_s)`` is called after each block with
-    the log time reached; ``clock`` measures wall time (injectable).
+    the log time reached; ``clock`` measures wall time (injectable). ``recording_gap_s``
+    (s, default two status periods) is the longest frame-free span that is not a recording
+    gap; ``channel`` picks the log's CAN channel (python-can's numbering; None: a log with
+    several is refused with :class:`~cps_controller.replay.sources.LogChannelError`).
     """
 
     def __init__(self, parts: ReplayParts, *, compare: bool = False,
@@ -123,8 +126,10 @@ class OfflineReplay:
                  progress: Callable[[float], None] | None = None,
                  clock: Callable[[], float] = time.perf_counter,
                  strict_invariants: bool = False,
-                 recording_gap_s: float | None = None) -> None:
+                 recording_gap_s: float | None = None,
+                 channel: str | None = None) -> None:
         self.parts = parts
+        self.channel = channel  # the log's CAN channel to take (None: its only one)
         # A frame-free span longer than two status periods is the recording's gap (s).
         self.recording_gap_s = (2.0 * parts.status_period_s if recording_gap_s is None
                                 else recording_gap_s)
@@ -148,7 +153,7 @@ class OfflineReplay:
         self.result = result = OfflineResult()
         context = SourceContext(parts.period_s, self.max_gap_s, self.compare, parts.contract,
                                 parts.input_port, frame_ids(parts.contract),
-                                self.recording_gap_s)
+                                self.recording_gap_s, self.channel)
         run = _Run(self, output_stage(parts.output_port, parts.contract, sink, self.compare),
                    result)
         # The cycle loop allocates a few objects per cycle; with the set-up's objects (DBC,

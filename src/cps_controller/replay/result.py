@@ -40,6 +40,8 @@ class OfflineResult:
     #: The log's own timing: frame-free spans longer than the recording-gap limit (count,
     #: longest s, the first few as (frame index after it, start s, length s)) and recorded
     #: status frames off their period (count, the first few as text). Not the controller's.
+    #: Frames by CAN channel (python-can's numbering, as text), all channels of the log.
+    channels: Counter[str] = field(default_factory=Counter)
     recording_gap_count: int = 0
     longest_recording_gap_s: float = 0.0
     recording_gaps: list[tuple[int, float, float]] = field(default_factory=list)

@@ -77,6 +77,20 @@ class LogReadError(LogFileError):
         super().__init__(f"{path}: frame {frame_index}, {position}: {reason}")
 
 
+class LogChannelError(LogFileError):
+    """A log holds frames of several CAN channels and none was chosen; names the channels
+    and their frame counts (``counts``: channel as python-can numbers it -> frames)."""
+
+    def __init__(self, path: Path, counts: dict[str, int], complete: bool) -> None:
+        self.path = path
+        self.counts = counts
+        listing = ", ".join(f"channel {k}: {v} frames" for k, v in counts.items())
+        super().__init__(
+            f"{path}: frames of {len(counts)} CAN channels ({listing}"
+            f"{'' if complete else '; counted up to a read error'}): a replay takes one; "
+            "choose it with --channel")
+
+
 def log_size_bytes(path: Path) -> int:
     """The log file's size in bytes, > 0. Raises LogReadError if it cannot be read or is empty."""
     try:

@@ -1,6 +1,7 @@
 """The replay summary: one JSON document (``--summary S.json``) and a compact printed form.
 
-Fields: log, reader (``blf-batch`` or ``python-can``), frames_read, frames_by_kind,
+Fields: log, reader (``blf-batch`` or ``python-can``), frames_read, channel (the one chosen,
+or null) and channels (frames by CAN channel, all of the log's), frames_by_kind,
 contract_frames, rejections (by kind), unusable (frames and lines the replay could not use and
 skipped, by reason: bad timestamps, lines that are no frame, BLF objects that are not frames)
 with unusable_examples (the first few, with frame index and line), recording_timing (the log's
@@ -30,7 +31,8 @@ MAX_EXAMPLES: Final = 10  # unusable frames or lines named one by one
 def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
                   truncated: bool, warnings: list[str], error: str | None,
                   reader: str = "python-can", unusable: Mapping[str, int] | None = None,
-                  unusable_examples: Sequence[str] = ()) -> dict[str, Any]:
+                  unusable_examples: Sequence[str] = (),
+                  channel: str | None = None) -> dict[str, Any]:
     """The summary document of one replay (JSON-ready); ``reader`` names the frame source
     (``blf-batch``: the native BLF reader in batches; ``python-can``: its readers, frame by
     frame). ``unusable`` and ``unusable_examples`` are what the log reader itself could not
@@ -43,6 +45,8 @@ def build_summary(log: Path, result: OfflineResult, *, output: Path | None,
         "reader": reader,
         "output": None if output is None else str(output),
         "frames_read": result.frames_read,
+        "channel": channel,
+        "channels": {k: v for k, v in sorted(result.channels.items()) if v},
         "frames_by_kind": dict(sorted(result.frames_by_kind.items())),
         "contract_frames": dict(sorted(result.contract_frames.items())) or "none",
         "rejections": dict(sorted((k, v) for k, v in result.rejections.items() if v)),
@@ -102,7 +106,9 @@ def compact_text(summary: dict[str, Any]) -> str:
     speed = summary["speed_factor"]
     lines = [
         f"replay {summary['log']} ({summary.get('reader', 'python-can')} reader): "
-        f"{summary['frames_read']} frames ({kinds}); "
+        f"{summary['frames_read']} frames ({kinds})"
+        + (f" of channel {summary['channel']}" if summary.get("channel") is not None else "")
+        + "; "
         f"our contract's frames: {found}",
         f"  rejections: {rejections}",
         f"  {summary['cycles']} cycles over {summary['span_s']:.3f} s of log in "
@@ -158,6 +164,10 @@ def nothing_replayed(summary: dict[str, Any], suffix: str) -> str:
     """Why a replay ran no cycle, in one line (the log held no frame it could use)."""
     unusable = summary["unusable"]
     skipped = sum(unusable.values())
+    channel, channels = summary.get("channel"), summary.get("channels") or {}
+    if channel is not None and not channels.get(channel):
+        listing = ", ".join(f"{k}: {v}" for k, v in channels.items()) or "none"
+        return f"no frame on channel {channel} (the log's channels and frames: {listing})"
     if not summary["frames_read"] and not skipped:
         return "the log holds no frames"
     listing = ", ".join(f"{k} {v}" for k, v in unusable.items())

@@ -56,7 +56,8 @@ named with frame index and line):
                                      known events of the format are not counted
   BLF objects that are not frames    skipped (blf_object_not_a_frame)
 refused (exit 2): a byte that is not UTF-8 in a text log, a BLF without its signature, a
-log with no usable frame (0 cycles), an output path that is an input.
+log with no usable frame (0 cycles), an output path that is an input, a log with frames of
+several CAN channels and no --channel (the message lists them with their frame counts).
 
 the log's own timing is judged apart from the controller: a span without any frame longer
 than --recording-gap-s is a recording gap (where, how long), a recorded status frame off its
@@ -91,7 +92,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     live = parser.add_argument_group("live playback")
     live.add_argument("--realtime", action="store_true", help="play onto a live bus")
     live.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, remote")
-    live.add_argument("--channel", help="channel, e.g. vcan0")
+    parser.add_argument("--channel", help="offline: the log's CAN channel to re-run (as "
+                        "python-can numbers it: ASC/BLF channel 1 is 0; candump's can0); "
+                        "needed when the log has several; with --realtime: the bus channel, "
+                        "e.g. vcan0")
     live.add_argument("--speed", type=float, default=1.0, help="speed factor (2 = twice as fast)")
     live.add_argument("--loop", type=int, default=1, help="passes over the log (0 = forever)")
     live.add_argument("--filter", dest="id_filter", metavar="IDS",
@@ -137,7 +141,8 @@ def run_replay(args: argparse.Namespace) -> int:
     summary = build_summary(args.log, result, output=args.output, truncated=log.truncated,
                             warnings=log.warnings, error=None if error is None else str(error),
                             reader=source.reader, unusable=log.unusable,
-                            unusable_examples=log.unusable_examples)
+                            unusable_examples=log.unusable_examples,
+                            channel=args.channel)
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(compact_text(summary))
@@ -173,7 +178,7 @@ def _rerun(args: argparse.Namespace, parts: ReplayParts, source: MessageSource |
     progress = ProgressBar(1.0, f"replay {args.log.name}")
     replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
                            progress=lambda _t: progress.update(log.fraction_read()),
-                           recording_gap_s=args.recording_gap_s)
+                           recording_gap_s=args.recording_gap_s, channel=args.channel)
     error: LogReadError | None = None
     writer = None if output is None else open_writer(output, shown_as=args.output)
     try:
