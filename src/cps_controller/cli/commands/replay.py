@@ -1,10 +1,15 @@
 """``cps-controller replay LOG``: re-run the controller over a recorded log, or play it live.
 
 Offline (default): ``replay LOG --config FILE [--set k=v ...] [--output OUT] [--summary S.json]
-[--compare]``. Live: ``replay LOG --realtime --interface X --channel Y [--speed F] [--loop N]
-[--filter IDS]``. Exit status: 0 done (and identical with ``--compare``), 1 ``--compare`` found a
-difference or the re-run violated a safety invariant (see invariants.py; the summary names the
-rule), 2 bad input (config, unreadable log: after writing what was produced so far).
+[--compare] [--channel N] [--recording-gap-s S]``. Live: ``replay LOG --realtime --interface X
+--channel Y [--speed F] [--loop N] [--filter IDS]``. Exit status: 0 done (and identical with
+``--compare``), 1 ``--compare`` found a difference or the re-run violated a safety invariant
+(see invariants.py; the summary names the rule), 2 bad input (config, unreadable log: after
+writing what was produced so far; an output path that is an input; a log of several CAN
+channels without ``--channel``; nothing replayed). OUT and the summary are written under a
+temporary name and renamed when complete (:func:`cps_controller.files.atomic_path`). What the
+replay skips and why is in the parser's epilog (``replay --help``) and the summary's
+``unusable`` and ``recording_timing``.
 The log's reader is picked by suffix (:func:`cps_controller.replay.build.open_cycle_source`):
 BLF by the native batch reader, other formats by python-can; the one replay engine runs either
 with the same result. The summary's ``reader`` names the source (``blf-batch``,
