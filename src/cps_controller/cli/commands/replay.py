@@ -1,10 +1,15 @@
 """``cps-controller replay LOG``: re-run the controller over a recorded log, or play it live.
 
 Offline (default): ``replay LOG --config FILE [--set k=v ...] [--output OUT] [--summary S.json]
-[--compare]``. Live: ``replay LOG --realtime --interface X --channel Y [--speed F] [--loop N]
-[--filter IDS]``. Exit status: 0 done (and identical with ``--compare``), 1 ``--compare`` found a
-difference or the re-run violated a safety invariant (see invariants.py; the summary names the
-rule), 2 bad input (config, unreadable log: after writing what was produced so far).
+[--compare] [--channel N] [--recording-gap-s S]``. Live: ``replay LOG --realtime --interface X
+--channel Y [--speed F] [--loop N] [--filter IDS]``. Exit status: 0 done (and identical with
+``--compare``), 1 ``--compare`` found a difference or the re-run violated a safety invariant
+(see invariants.py; the summary names the rule), 2 bad input (config, unreadable log: after
+writing what was produced so far; an output path that is an input; a log of several CAN
+channels without ``--channel``; nothing replayed). OUT and the summary are written under a
+temporary name and renamed when complete (:func:`cps_controller.files.atomic_path`). What the
+replay skips and why is in the parser's epilog (``replay --help``) and the summary's
+``unusable`` and ``recording_timing``.
 The log's reader is picked by suffix (:func:`cps_controller.replay.build.open_cycle_source`):
 BLF by the native batch reader, other formats by python-can; the one replay engine runs either
 with the same result. The summary's ``reader`` names the source (``blf-batch``,
@@ -14,7 +19,9 @@ with the same result. The summary's ``reader`` names the source (``blf-batch``,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import sys
 import tempfile
 from pathlib import Path
@@ -22,20 +29,58 @@ from pathlib import Path
 from cps_controller.cli.progress import ProgressBar
 from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
+from cps_controller.files import atomic_path, refuse_input_as_output
+from cps_controller.replay.batch_source import BatchSource
 from cps_controller.replay.build import build_parts, open_cycle_source
-from cps_controller.replay.offline import DEFAULT_MAX_GAP_S, OfflineReplay, OfflineResult
+from cps_controller.replay.frame_source import MessageSource
+from cps_controller.replay.offline import (
+    DEFAULT_MAX_GAP_S,
+    OfflineReplay,
+    OfflineResult,
+    ReplayParts,
+)
 from cps_controller.replay.outputs import DISCARD
 from cps_controller.replay.playback import Player, parse_filter
-from cps_controller.replay.sources import LogReadError, LogSource, open_log
-from cps_controller.replay.summary import build_summary, compact_text, write_summary
+from cps_controller.replay.sources import LogReadError, LogSource, log_format, open_log
+from cps_controller.replay.summary import (
+    build_summary,
+    compact_text,
+    nothing_replayed,
+    write_summary,
+)
 from cps_controller.replay.writers import open_writer
 
 EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT = 0, 1, 2
 
+EPILOG = """\
+what a replay does not use (counted by reason in the summary's "unusable", the first few
+named with frame index and line):
+  a frame stamped NaN/inf, negative, after 1e10 s (year 2286), or more than 1 s
+  before the latest frame            skipped (earlier by less: used, in the open cycle)
+  a text line the reader fails on    skipped (frame_line_unreadable), reading goes on
+  a text line that is no frame       skipped (line_not_a_frame); headers, comments and
+                                     known events of the format are not counted
+  BLF objects that are not frames    skipped (blf_object_not_a_frame)
+refused (exit 2): a byte that is not UTF-8 in a text log, a BLF without its signature, a
+log with no usable frame (0 cycles), an output path that is an input, a log with frames of
+several CAN channels and no --channel (the message lists them with their frame counts).
+
+the log's own timing is judged apart from the controller: a span without any frame longer
+than --recording-gap-s is a recording gap (where, how long), a recorded status frame off its
+period is the recording's; neither is a safety invariant violation, and the invariant
+checker's frame history restarts there.
+
+exit status: 0 done (identical with --compare), 1 --compare found a difference or the re-run
+violated a safety invariant, 2 bad input (after writing what was produced so far).
+"""
+
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
-        "replay", help="re-run the controller over a recorded CAN log, compare, or play it live")
+        "replay", help="re-run the controller over a recorded CAN log, compare, or play it live",
+        description="Re-run the controller over a recorded CAN log (offline), or play the log "
+        "onto a live bus (--realtime).", epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("log", type=Path, help="recorded log: .asc .blf .log .trc .csv (.mf4)")
     parser.add_argument("--config", type=Path, help="parameter file (needed offline)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
@@ -49,10 +94,17 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         "ones (as `plot LOG --rerun OUT`; a temporary output without --output)")
     parser.add_argument("--max-gap-s", type=float, default=DEFAULT_MAX_GAP_S,
                         help="log gaps longer than this are skipped, not cycled through")
+    parser.add_argument("--recording-gap-s", type=_positive_s, default=None, metavar="S",
+                        help="a span without any frame longer than this is a recording gap: "
+                        "reported as the log's, the invariants restart after it (default: two "
+                        "status periods)")
     live = parser.add_argument_group("live playback")
     live.add_argument("--realtime", action="store_true", help="play onto a live bus")
     live.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, remote")
-    live.add_argument("--channel", help="channel, e.g. vcan0")
+    parser.add_argument("--channel", help="offline: the log's CAN channel to re-run (as "
+                        "python-can numbers it: ASC/BLF channel 1 is 0; candump's can0); "
+                        "needed when the log has several; with --realtime: the bus channel, "
+                        "e.g. vcan0")
     live.add_argument("--speed", type=float, default=1.0, help="speed factor (2 = twice as fast)")
     live.add_argument("--loop", type=int, default=1, help="passes over the log (0 = forever)")
     live.add_argument("--filter", dest="id_filter", metavar="IDS",
@@ -60,38 +112,50 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.set_defaults(func=run_replay)
 
 
+def _positive_s(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected seconds > 0, e.g. 0.05")
+    return value
+
+
 def run_replay(args: argparse.Namespace) -> int:
     if args.realtime:
         return _run_realtime(args)
     if args.config is None:
         raise ConfigError("replay: --config FILE is needed for an offline re-run")
+    inputs = [args.log, args.config]
+    for output, what in ((args.output, "--output"), (args.summary, "--summary"),
+                         (args.plot, "--plot")):
+        if output is not None:
+            refuse_input_as_output(output, inputs, what)
+    if args.output is not None and args.summary is not None:
+        refuse_input_as_output(args.summary, [args.output], "--summary")
     cfg = load_config(args.config, args.overrides)
     parts = build_parts(cfg)
     source = open_cycle_source(args.log, parts)
-    log = source.log
-    assert log is not None  # open_cycle_source always reads from a file
-    progress = ProgressBar(1.0, f"replay {args.log.name}")
-    replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
-                           progress=lambda _t: progress.update(log.fraction_read()))
-    error: LogReadError | None = None
+    # --plot without --output plots a re-run written into a temporary folder
     plot_dir = tempfile.TemporaryDirectory() if args.plot and args.output is None else None
-    output = args.output if plot_dir is None else Path(plot_dir.name) / "rerun.blf"
-    writer = open_writer(output) if output is not None else None
+    rerun_path = args.output if plot_dir is None else Path(plot_dir.name) / "rerun.blf"
     try:
-        replay.run(source, writer if writer is not None else DISCARD)
-    except LogReadError as err:
-        error = err
+        with contextlib.ExitStack() as outputs:
+            # Written under a temporary name, renamed when complete (also after a read error:
+            # what was produced before it is kept); an interruption leaves no half file.
+            target = (None if rerun_path is None
+                      else outputs.enter_context(atomic_path(rerun_path)))
+            result, error = _rerun(args, parts, source, target)
     finally:
         source.close()
-        progress.close()
-        if writer is not None:
-            writer.close()
-    result: OfflineResult = replay.result
-    if writer is not None:
-        result.frames_written = writer.frames_written
+    log = source.log
+    assert log is not None  # open_cycle_source always reads from a file
     summary = build_summary(args.log, result, output=args.output, truncated=log.truncated,
                             warnings=log.warnings, error=None if error is None else str(error),
-                            reader=source.reader)
+                            reader=source.reader, unusable=log.unusable,
+                            unusable_examples=log.unusable_examples,
+                            channel=args.channel)
     if args.summary is not None:
         write_summary(args.summary, summary)
     print(compact_text(summary))
@@ -99,12 +163,18 @@ def run_replay(args: argparse.Namespace) -> int:
         from cps_controller.cli.commands.plot import write_plot
 
         try:
-            print(f"wrote {write_plot(args.log, args.plot, cfg=cfg, rerun=output)}")
+            print(f"wrote {write_plot(args.log, args.plot, cfg=cfg, rerun=rerun_path)}")
         finally:
             if plot_dir is not None:
                 plot_dir.cleanup()
+    elif plot_dir is not None:
+        plot_dir.cleanup()
     if error is not None:
         print(f"cps-controller replay: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if result.cycles == 0:
+        print(f"cps-controller replay: error: {args.log}: nothing replayed (0 cycles): "
+              f"{nothing_replayed(summary, log_format(args.log)[0])}", file=sys.stderr)
         return EXIT_BAD_INPUT
     status = EXIT_OK
     if args.compare:
@@ -120,6 +190,32 @@ def run_replay(args: argparse.Namespace) -> int:
               file=sys.stderr)
         status = EXIT_DIFFERENT
     return status
+
+
+def _rerun(args: argparse.Namespace, parts: ReplayParts, source: MessageSource | BatchSource,
+           output: Path | None) -> tuple[OfflineResult, LogReadError | None]:
+    """The offline re-run of ``source`` into ``output`` (None: discarded); a read error midway
+    is returned with the result so far (the output holds what was produced before it)."""
+    log = source.log
+    assert log is not None  # open_cycle_source always reads from a file
+    progress = ProgressBar(1.0, f"replay {args.log.name}")
+    replay = OfflineReplay(parts, compare=args.compare, max_gap_s=args.max_gap_s,
+                           progress=lambda _t: progress.update(log.fraction_read()),
+                           recording_gap_s=args.recording_gap_s, channel=args.channel)
+    error: LogReadError | None = None
+    writer = None if output is None else open_writer(output, shown_as=args.output)
+    try:
+        replay.run(source, writer if writer is not None else DISCARD)
+    except LogReadError as err:
+        error = err
+    finally:
+        progress.close()
+        if writer is not None:
+            writer.close()
+    result: OfflineResult = replay.result
+    if writer is not None:
+        result.frames_written = writer.frames_written
+    return result, error
 
 
 def _run_realtime(args: argparse.Namespace) -> int:
