@@ -2,7 +2,10 @@
 
 - ``virtual``: in-process python-can virtual channel (simulation, tests, lockstep).
 - ``socketcan``: ``can0`` on the industrial PC, ``vcan0`` on the bench. Hosts whose kernel has
-  no AF_CAN get :class:`BusUnavailableError`.
+  no AF_CAN get :class:`BusUnavailableError`. ``can_filters`` become kernel receive filters
+  here (and only here: a software filter on the other backends would hide frames from the
+  input port's counters). The socket takes CAN FD frames (``fd=True``) unless ``bus_cfg.kwargs``
+  says otherwise: a classic socket never sees an FD frame, so it could not be counted.
 - ``remote``: python-can-remote client of a ``cps-controller hub``; channel
   ``ws://127.0.0.1:PORT/``, sending the Origin the hub admits (``canio/hub_client.py``).
   Hosts outside loopback are refused unless ``allow_non_loopback`` is set. Its errors are
@@ -18,6 +21,7 @@ from __future__ import annotations
 import errno
 import http.client
 import ipaddress
+from collections.abc import Sequence
 from typing import Any
 from urllib.parse import urlparse
 
@@ -55,8 +59,17 @@ def remote_url(channel: str) -> tuple[str, str, int]:
     return url, parsed.hostname, port
 
 
-def open_bus(bus_cfg: BusConfig, *, receive_own_messages: bool = False) -> can.BusABC:
-    """Open the configured bus; BusError (or BusUnavailableError) saying what to do."""
+def open_bus(
+    bus_cfg: BusConfig,
+    *,
+    receive_own_messages: bool = False,
+    can_filters: Sequence[dict[str, int]] | None = None,
+) -> can.BusABC:
+    """Open the configured bus; BusError (or BusUnavailableError) saying what to do.
+
+    ``can_filters`` (python-can's ``can_id``/``can_mask`` dicts) are set as kernel filters on
+    socketcan, unless ``bus_cfg.kwargs`` names its own; every other backend ignores them.
+    """
     interface = bus_cfg.interface.strip().lower()
     if interface in REFUSED_INTERFACES:
         raise BusError(
@@ -67,6 +80,8 @@ def open_bus(bus_cfg: BusConfig, *, receive_own_messages: bool = False) -> can.B
     if interface == "virtual":
         return _open(interface, bus_cfg.channel, receive_own_messages, kwargs)
     if interface == "socketcan":
+        if can_filters is not None:
+            kwargs.setdefault("can_filters", [dict(item) for item in can_filters])
         return _open_socketcan(bus_cfg.channel, receive_own_messages, kwargs)
     if interface == "remote":
         return _open_remote(bus_cfg, receive_own_messages, kwargs)
@@ -98,6 +113,9 @@ def _open(
 def _open_socketcan(
     channel: str, receive_own_messages: bool, kwargs: dict[str, Any]
 ) -> can.BusABC:
+    # CAN_RAW_FD_FRAMES: FD frames reach the port (which counts and rejects them) instead of
+    # being dropped by the kernel unseen; classic frames are sent as classic frames either way.
+    kwargs.setdefault("fd", True)
     try:
         bus: can.BusABC = can.Bus(
             interface="socketcan",

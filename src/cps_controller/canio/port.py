@@ -27,6 +27,8 @@ from cps_controller.core.types import INF, Inputs, Outputs, SensorStatus
 from cps_controller.errors import ContractError
 from cps_controller.units import BAR_TO_PA, KN_TO_N
 
+STANDARD_ID_MASK = 0x7FF
+
 
 @dataclass(slots=True)
 class PortCounters:
@@ -116,6 +118,18 @@ class InputPort:
         position_roles = self._receiver_of_slot[self._position].roles
         self._position_index = position_roles.index("position")
         self._velocity_index = position_roles.index("velocity")
+
+    def kernel_filters(self) -> list[dict[str, int]]:
+        """Receive filters for the bus (python-can ``can_filters``): the contract's IDs.
+
+        Every frame ID the port counts as its own (input groups and our own outputs), matched
+        on the 11 ID bits only (the contract's IDs are 11-bit), never on the frame kind: where
+        the kernel filters (socketcan), unrelated traffic never reaches the process, while a
+        29-bit, remote or FD frame on one of these IDs still does and is counted as what it
+        is. Error frames pass by the socket's error mask, not by these.
+        """
+        ids = sorted({*self._dispatch, *self._own_ids})
+        return [{"can_id": frame_id, "can_mask": STANDARD_ID_MASK} for frame_id in ids]
 
     def feed(self, msg: can.Message, time_s: float) -> None:
         """Take one received frame seen at ``time_s`` (s, the shell's clock). Never raises."""

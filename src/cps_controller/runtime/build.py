@@ -94,9 +94,11 @@ def build_service(
     Raises ContractError, ValveMapError, ConfigError or BusError before any cycle runs.
     """
     parts = build_cycle_parts(cfg)
+    # The kernel drops other IDs on socketcan (open and every re-open alike).
+    filters = parts.input_port.kernel_filters()
 
     def reopen() -> BusLike:
-        return open_bus(cfg.bus)
+        return open_bus(cfg.bus, can_filters=filters)
 
     first_bus = bus if bus is not None else reopen()
     env = os.environ if environ is None else environ
