@@ -2,8 +2,9 @@
 
 Reports facts, never changes the host (the scheduling probe reverts itself): kernel and
 PREEMPT_RT, CPUs and isolated CPUs, scheduling permission, memlock limit, the PM QoS file,
-SocketCAN support and CAN interfaces (type 280 in /sys/class/net) with their state and
-bitrate from ``ip -details -json link``. With ``--config`` it adds what ``run`` would use.
+SocketCAN support and CAN interfaces (type 280 in /sys/class/net) with whether they are up
+(IFF_UP; a vcan's operstate stays "unknown"), their MTU (72: CAN FD frames fit) and their CAN
+state and bitrate from ``ip -details -json link``. With ``--config`` it adds what ``run`` would use.
 It ends with a verdict (:mod:`cps_controller.cli.verdict`): ready for a real bus, or what is
 missing. Exit 0 always: a host without SocketCAN is a fact, not an error.
 """
@@ -24,6 +25,8 @@ from cps_controller.cli.buildinfo import build_kind, compiled_modules
 from cps_controller.cli.verdict import judge
 
 ARPHRD_CAN = 280  # /sys/class/net/<if>/type of a CAN interface (linux/if_arp.h)
+IFF_UP = 0x1  # /sys/class/net/<if>/flags: administratively up (linux/if.h)
+CANFD_MTU = 72  # an interface with this MTU carries CAN FD frames (linux/can.h)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -39,6 +42,15 @@ def _read(path: Path) -> str | None:
     try:
         return path.read_text(encoding="utf-8").strip()
     except OSError:
+        return None
+
+
+def _read_int(path: Path) -> int | None:
+    """An integer sysfs file (decimal, or hex with 0x), None if missing or not a number."""
+    text = _read(path)
+    try:
+        return None if text is None else int(text, 0)
+    except ValueError:
         return None
 
 
@@ -134,7 +146,8 @@ def ip_link_details() -> list[dict[str, Any]] | None:
 
 def can_interfaces(sys_root: Path = Path("/sys"),
                    links: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
-    """CAN interfaces (type 280) with operstate, and CAN state and bitrate where ``ip`` says."""
+    """CAN interfaces (type 280): operstate, up (IFF_UP), MTU and whether it takes CAN FD, and
+    CAN state and bitrate where ``ip`` says. A value sysfs does not give is None."""
     net = sys_root / "class" / "net"
     by_name = {str(link.get("ifname")): link for link in links or []}
     found: list[dict[str, Any]] = []
@@ -146,6 +159,11 @@ def can_interfaces(sys_root: Path = Path("/sys"),
         if _read(net / name / "type") != str(ARPHRD_CAN):
             continue
         info: dict[str, Any] = {"name": name, "operstate": _read(net / name / "operstate")}
+        flags = _read_int(net / name / "flags")
+        mtu = _read_int(net / name / "mtu")
+        info["up"] = None if flags is None else bool(flags & IFF_UP)
+        info["mtu"] = mtu
+        info["fd_capable"] = None if mtu is None else mtu >= CANFD_MTU
         linkinfo = by_name.get(name, {}).get("linkinfo", {})
         info["kind"] = linkinfo.get("info_kind")
         data = linkinfo.get("info_data", {}) or {}
