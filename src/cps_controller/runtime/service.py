@@ -50,6 +50,9 @@ log = structlog.get_logger("cps_controller.runtime")
 BusOpener = Callable[[], BusLike]
 """Opens the configured bus; raises (``BusError`` or anything) if it cannot."""
 
+BACKLOG_LIMIT_CYCLES = 100
+"""discard_backlog takes at most this many drain caps (max_frames_per_cycle) of frames."""
+
 WARM_UP_GUARD_NS = 20_000
 """Time the warm-up leaves free before the deadline after its last part, ns."""
 
@@ -71,6 +74,7 @@ class ServiceCounters:
     cycle_errors: int = 0
     warm_up_errors: int = 0
     warm_up_steps_left_out: int = 0  # warm-ups whose core step would not have fitted
+    frames_discarded_at_start: int = 0  # queued before the first cycle (discard_backlog)
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,6 +206,27 @@ class ControllerService(Generic[StateT]):
         """Ask the loop to end after the current cycle (safe to call from a signal handler)."""
         if self.stop_reason is None:
             self.stop_reason = reason
+
+    def discard_backlog(self) -> int:
+        """Drop the frames queued on the bus before the first cycle; returns how many.
+
+        Set-up (the bus opens before the real-time measures, which take a while) leaves frames
+        in the receive queue that are older than the loop: drained in the first cycle they
+        would pass as fresh, and a queue that overflowed meanwhile would show as alive-counter
+        jumps. At most ``BACKLOG_LIMIT_CYCLES`` drains' worth is taken (a flooded bus cannot
+        hold the start); a receive error is a bus fault as in the loop. Never raises.
+        """
+        bus = self.bus
+        discarded = 0
+        limit = BACKLOG_LIMIT_CYCLES * len(self._frames)
+        try:
+            while bus is not None and discarded < limit and bus.recv(0.0) is not None:
+                discarded += 1
+        except Exception as err:  # python-can, remote and OS errors alike
+            self._bus_fault("recv", err)
+        self.counters.frames_discarded_at_start += discarded
+        log.info("backlog_discarded", frames=discarded)
+        return discarded
 
     def run(self, max_cycles: int | None = None) -> ExecutorCounters:
         """Run cycles until :meth:`request_stop` (or ``max_cycles``); never raises on faults."""

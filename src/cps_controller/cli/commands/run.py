@@ -2,8 +2,9 @@
 
 Set-up (all before the first cycle; a problem exits 2 naming the file or field): config,
 DBC and roles, valve map, core, bus. Then the real-time measures (each reported, none fatal),
-then the loop. SIGTERM or SIGINT ends the loop after the current cycle; all four currents are
-sent as 0 mA (valves closed, load held) with a final status, and the process exits 0.
+the frames queued meanwhile are discarded, then the loop. SIGTERM or SIGINT ends the loop after
+the current cycle; all four currents are sent as 0 mA (valves closed, load held) with a final
+status, and the process exits 0.
 """
 
 from __future__ import annotations
@@ -77,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
             for outcome in session.apply():
                 log.info("rt_setup", **outcome.as_fields())
         log.info("rt_setup", **session.pause_gc().as_fields())
+        service.discard_backlog()  # frames from before the loop are not fresh inputs
         service.run(max_cycles=args.max_cycles)
         if args.timing_dump is not None:
             dump_timing(args.timing_dump, service.executor.stats)
