@@ -161,3 +161,24 @@ def test_two_time_out_episodes_inside_one_stalled_cycle_are_both_reported() -> N
     timeout_after_s = report["driver_timeout_at_s"] - command_s
     assert rig.driver_timeout_s <= timeout_after_s <= rig.driver_timeout_s + 2 * rig.period_s
     assert report["position_at_timeout_m"] is not None
+
+
+def test_valves_closing_again_inside_one_stalled_cycle_are_reported_after_that_time_out() -> None:
+    """Valves already closed by a silent controller; then one drain after a 100 ms plant stall
+    holds one command and the silence after it: the report's closing time is the one after
+    that command's time-out (the SIGKILL socketcan test's "closed after the time-out"), not
+    the earlier closing."""
+    rig = Rig()
+    rig.run_normally(20)
+    for _ in range(round(0.100 / rig.period_s)):  # silence: time-out, the valves close
+        rig.tick((rig.slot + 1) * rig.period_s)
+    first_closed_s = rig.plant.closed_at_s
+    assert first_closed_s is not None
+    start_s = rig.slot * rig.period_s
+    command_s = start_s + 0.040
+    rig.command(command_s)
+    rig.tick(start_s + 0.100)
+    report = rig.plant.report()
+    assert report["driver_timeout_at_s"] > command_s
+    assert report["valves_closed_at_s"] >= report["driver_timeout_at_s"] > first_closed_s
+    assert report["position_at_closed_m"] is not None

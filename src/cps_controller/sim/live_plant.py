@@ -113,6 +113,8 @@ class LivePlant:
         while self.plant_time_s + 0.5 * self.period_s < now_s and steps < MAX_CATCH_UP_STEPS:
             fed = self._feed(frames, arrivals_s, fed, self.plant_time_s)
             node.advance(self.plant_time_s)
+            # Per step: a stalled cycle can hold a command and the time-out after it.
+            self._note_closed(self.plant_time_s)
             self.plant_time_s += self.period_s
             steps += 1
         self.plant_time_s = now_s
@@ -129,13 +131,7 @@ class LivePlant:
                     log.error("plant_bus_error", operation="send", error=repr(err))
         node.advance(now_s)
         self.plant_time_s = now_s + self.period_s
-        # Valves closed: no driver current and every poppet below 1 % opening (they close
-        # with the valve's response time after the current goes).
-        closed = not any(node.driver_currents_ma) and max(plant.openings()) < CLOSED_OPENING
-        if closed and not self._closed:
-            self.closed_at_s = now_s
-            self.position_at_closed_m = plant.position_m
-        self._closed = closed
+        self._note_closed(now_s)
         if self.cycles % self.sample_every == 0:
             currents = node.driver_currents_ma
             self.samples.append([round(now_s, 6), plant.position_m, plant.velocity_m_s,
@@ -143,6 +139,19 @@ class LivePlant:
         self.cycles += 1
         if now_s >= self.duration_s:
             self.stop_reason = "duration"
+
+    def _note_closed(self, time_s: float) -> None:
+        """Record when the valves closed (``closed_at_s``), after the step at ``time_s``.
+
+        Valves closed: no driver current and every poppet below 1 % opening (they close with
+        the valve's response time after the current goes).
+        """
+        node, plant = self.machine.node, self.machine.plant
+        closed = not any(node.driver_currents_ma) and max(plant.openings()) < CLOSED_OPENING
+        if closed and not self._closed:
+            self.closed_at_s = time_s
+            self.position_at_closed_m = plant.position_m
+        self._closed = closed
 
     def _arrival_times(self, frames: list[can.Message], now_s: float,
                        earliest_s: float) -> list[float]:
