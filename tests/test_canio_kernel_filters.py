@@ -12,7 +12,7 @@ import can
 import pytest
 
 from cps_controller.canio.buses import open_bus
-from cps_controller.canio.contract import Contract
+from cps_controller.canio.contract import GROUPS, Contract
 from cps_controller.canio.port import InputPort
 from cps_controller.config import BusConfig, CpsConfig
 from cps_controller.runtime.build import build_service
@@ -48,9 +48,12 @@ def recorded(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
 
 
 def test_the_input_port_filters_every_contract_id_on_its_11_id_bits(contract: Contract) -> None:
-    """The port's filters are the four input IDs and our two output IDs, mask 0x7FF each."""
+    """The port's filters are the contract's IDs (its input groups and our own outputs, the
+    six of dbc/cps.dbc among them), once each, mask 0x7FF each."""
     filters = InputPort(contract).kernel_filters()
-    assert filters == [{"can_id": frame_id, "can_mask": 0x7FF} for frame_id in CONTRACT_IDS]
+    ids = sorted({contract.message(group).frame_id for group in GROUPS})
+    assert set(CONTRACT_IDS) <= set(ids)
+    assert filters == [{"can_id": frame_id, "can_mask": 0x7FF} for frame_id in ids]
 
 
 def test_socketcan_is_opened_with_the_filters_given(recorded: list[dict[str, Any]]) -> None:
@@ -90,7 +93,8 @@ def test_the_live_service_opens_socketcan_with_the_ports_filters(
                                         "channel": "vcan0"})
     service = build_service(cfg.model_copy(update={"bus": bus}))
     service.open_bus()  # what the service calls to re-open after a bus error
-    expected = [{"can_id": frame_id, "can_mask": 0x7FF} for frame_id in CONTRACT_IDS]
+    expected = InputPort(Contract.from_config(cfg)).kernel_filters()
+    assert {item["can_id"] for item in expected} >= set(CONTRACT_IDS)
     assert [item["can_filters"] for item in recorded] == [expected, expected]
 
 
