@@ -18,11 +18,9 @@ import pytest
 
 from .rig import (
     CONFIG,
-    DRIVING,
     GUEST_SET,
     INPUT_IDS,
     START_TIMEOUT_S,
-    STATUS_ID,
     Background,
     Capture,
     Controller,
@@ -31,10 +29,14 @@ from .rig import (
     Rig,
     candump_line,
     keep_dir_for,
-    state_of,
 )
 
-INPUT_LOG_SPAN_S = 4.0  # the recorded input log: this much of the bench's plant traffic
+# The recorded input log: the plant's frames of the bench before the link went down, at least
+# this many (the link-down test waits for them: a plant emulated on a loaded host sends only
+# tens of frames a second, and a thin log would make the played-log checks thin) and at most
+# this many (on a fast guest: canplayer, the flood and replay --realtime each play it in full).
+MIN_INPUT_FRAMES = 60
+MAX_INPUT_FRAMES = 400
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
@@ -63,6 +65,17 @@ class Bench:
     report_path: Path
     link_down_at_frame: int | None = None  # capture length when vcan0 was taken down
 
+    def wait_input_frames(self, count: int = MIN_INPUT_FRAMES) -> None:
+        """Wait until the capture holds ``count`` of the plant's classic input frames."""
+        seen = 0
+
+        def counted(frame: Frame) -> bool:
+            nonlocal seen
+            seen += not (frame.extended or frame.remote or frame.fd)
+            return seen >= count
+
+        self.capture.first(f"{count} of the plant's frames", counted, ids=INPUT_IDS)
+
     def before_link_down(self) -> list[Frame]:
         """The captured frames up to the moment vcan0 went down (all, if it never did)."""
         frames = self.capture.frames()
@@ -90,20 +103,18 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
 
 @pytest.fixture(scope="session")
 def input_log(bench: Bench) -> Path:
-    """A recorded input log (candump -L): the plant's frames (pressures, position, joystick)
-    over INPUT_LOG_SPAN_S of the bench from the first CPS_Status in a driving state.
+    """A recorded input log (candump -L): the plant's frames (pressures, position, joystick,
+    supply) of the bench before the link went down, from the first on, MIN_INPUT_FRAMES to
+    MAX_INPUT_FRAMES of them.
 
     Its alive counters step by one per ID (the bench test checks the capture they come from).
     """
-    capture = bench.capture
-    start = capture.first("CPS_Status in a driving state", lambda f: state_of(f) in DRIVING,
-                          ids=[STATUS_ID])
-    start_s = capture.frames()[start].time_s
-    capture.first("the plant's traffic after it", lambda f: (
-        f.time_s > start_s + INPUT_LOG_SPAN_S), start, ids=INPUT_IDS)
-    chosen = [f for f in bench.before_link_down()[start:]
-              if f.can_id in INPUT_IDS and f.time_s <= start_s + INPUT_LOG_SPAN_S
-              and not (f.extended or f.remote or f.fd)]
+    if bench.link_down_at_frame is None:  # the link-down test has not run (a -k selection)
+        bench.wait_input_frames()
+    chosen = [f for f in bench.before_link_down()
+              if f.can_id in INPUT_IDS and not (f.extended or f.remote or f.fd)]
+    chosen = chosen[:MAX_INPUT_FRAMES]
+    assert len(chosen) >= MIN_INPUT_FRAMES, f"only {len(chosen)} input frames recorded"
     path = bench.rig.log_dir / "input.log"
     path.write_text("".join(candump_line(f.can_id, f.data, f.time_s) + "\n" for f in chosen))
     return path

@@ -81,6 +81,7 @@ def test_link_down_is_a_counted_bus_error_and_safe_state_then_the_bus_reopens(
     with no traceback; after `up` the bus is re-opened and frames flow again; SIGTERM then
     sends 0 mA on all four valves as the last currents frame, a SAFE status, and exit 0."""
     controller, capture = bench.controller, bench.capture
+    bench.wait_input_frames()  # the input log (conftest.py) is what came before the link-down
     _, before = controller.fresh_stats()
     mark = controller.mark()
     bench.link_down_at_frame = capture.mark()
