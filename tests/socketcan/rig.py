@@ -37,7 +37,10 @@ SCENARIO = "compressive"
 # hundreds of ms apart and a process stalls for a second or more. Input time-outs of 5 s
 # keep that from looking like sensor faults, the first chamber frame is awaited for a
 # minute (a process start), the overrun fault is out of reach, and the hydraulic
-# plausibility checks (which a plant far behind real time rightly trips) are off; each of
+# plausibility checks (which a plant far behind real time rightly trips) are off. A chamber
+# fault (the staleness between two phases of the suite) clears after 20 good cycles instead
+# of 200: counted in cycles, and the guest runs about one cycle in ten to twenty, so 200 took
+# up to 7 s, the whole of the plant's script (the SIGKILL test then never saw motion). Each of
 # these reactions is tested on a simulated clock.
 GUEST_SET = (
     "timeouts.chamber_pressures_ms=5000",
@@ -46,6 +49,7 @@ GUEST_SET = (
     "timeouts.chamber_first_frame_ms=60000",
     "runtime.safe_after_overruns=1000000",
     "faults.plausibility_checks=false",
+    "faults.recovery_cycles=20",
 )
 # The controller only: no warm-up rehearsal before each deadline. It changes nothing the
 # cycle sees (tested on a simulated clock), and in the guest it only takes CPU time.
