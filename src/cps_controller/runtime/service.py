@@ -273,6 +273,7 @@ class ControllerService(Generic[StateT]):
             count = self._drain(frames)
             t1 = clock.now_ns()
             phase_ns[0] = t1 - t0
+            self.executor.stats.frames_drained = count
             # decode
             time_s = self._time_s(t1)
             port = self.input_port

@@ -1,7 +1,8 @@
 """Timing statistics of the cyclic loop: a fixed-size ring of per-cycle samples and summaries.
 
 Every cycle records its lateness (wake-up minus deadline) and its compute time, whole and per
-phase (drain, decode, step, encode, send), all integer ns. The ring is allocated once; recording
+phase (drain, decode, step, encode, send), all integer ns, and how many frames its drain took
+(more than the usual 2-4 means a backlog after a stall). The ring is allocated once; recording
 writes into it and never grows anything (built once, run often). Summaries (min, median, p99, max,
 optionally more quantiles) are computed once per stats interval, off the per-cycle path.
 """
@@ -23,6 +24,12 @@ CPU time in the body: compute minus time the thread did not run, such as a VM st
 (wall time of the rehearsal before the deadline, 0 when none ran), phases."""
 _FIRST_PHASE = CHANNELS.index(PHASES[0])
 
+COUNTS: tuple[str, ...] = ("frames_drained",)
+"""Per-cycle counts beside the time channels: frames the cycle's drain took off the bus."""
+
+DUMP_ROWS: tuple[str, ...] = (*CHANNELS, *COUNTS)
+"""Rows of ``run --timing-dump`` (.npy), in order: the time channels (ns), then the counts."""
+
 DEFAULT_QUANTILES: tuple[tuple[str, float], ...] = (("median", 0.5), ("p99", 0.99))
 
 MAX_CAPACITY = 1 << 22  # ~1.7 h of 1.5 ms cycles, 224 MiB at most: a hard cap on memory
@@ -32,8 +39,9 @@ class CycleStats:
     """Ring buffer of cycle timings, ns.
 
     The cycle body writes each phase's duration into :attr:`phase_ns` (a preallocated list,
-    index per :data:`PHASES`); the executor then calls :meth:`commit` with lateness and compute
-    time. When more than ``capacity`` cycles are committed, the oldest are overwritten.
+    index per :data:`PHASES`) and its drained frame count into :attr:`frames_drained`; the
+    executor then calls :meth:`commit` with lateness and compute time. When more than
+    ``capacity`` cycles are committed, the oldest are overwritten.
 
     Args:
         capacity: samples kept, 1..MAX_CAPACITY (size it to one stats interval of cycles).
@@ -44,7 +52,9 @@ class CycleStats:
             raise ValueError(f"capacity = {capacity} must be in 1..{MAX_CAPACITY}")
         self.capacity = capacity
         self._samples: npt.NDArray[np.int64] = np.zeros((len(CHANNELS), capacity), dtype=np.int64)
+        self._frames_drained: npt.NDArray[np.int64] = np.zeros(capacity, dtype=np.int64)
         self.phase_ns: list[int] = [0] * len(PHASES)
+        self.frames_drained = 0  # written by the cycle body, stored and reset by commit
         self._next = 0
         self._count = 0
 
@@ -62,6 +72,8 @@ class CycleStats:
         for index in range(len(phase_ns)):
             samples[_FIRST_PHASE + index, column] = phase_ns[index]
             phase_ns[index] = 0
+        self._frames_drained[column] = self.frames_drained
+        self.frames_drained = 0
         self._next = column + 1 if column + 1 < self.capacity else 0
         if self._count < self.capacity:
             self._count += 1
@@ -75,8 +87,10 @@ class CycleStats:
         self._count = 0
 
     def channel(self, name: str) -> npt.NDArray[np.int64]:
-        """A copy of the stored samples of one channel (see :data:`CHANNELS`), oldest first."""
-        row: npt.NDArray[np.int64] = self._samples[CHANNELS.index(name)]
+        """A copy of the stored samples of one channel (see :data:`CHANNELS`) or count
+        (:data:`COUNTS`), oldest first."""
+        row: npt.NDArray[np.int64] = (self._frames_drained if name == COUNTS[0]
+                                      else self._samples[CHANNELS.index(name)])
         if self._count < self.capacity:
             return row[: self._count].copy()
         ordered: npt.NDArray[np.int64] = np.concatenate((row[self._next :], row[: self._next]))

@@ -37,20 +37,22 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--max-cycles", type=int, default=None,
                         help="stop after this many cycles (tests, benchmarks)")
     parser.add_argument("--timing-dump", type=Path, default=None,
-                        help="at exit, write the stats ring's per-cycle samples (ns) as .npy, "
-                        "one row per channel: lateness, compute, drain, decode, step, encode, send "
-                        "(benchmarks; size the ring with runtime.stats_interval_s)")
+                        help="at exit, write the stats ring's per-cycle samples as .npy, one row "
+                        "per channel: lateness, compute, cpu, warm_up, drain, decode, step, "
+                        "encode, send (ns), then frames_drained (frames the cycle took off the "
+                        "bus) (benchmarks; size the ring with runtime.stats_interval_s)")
     parser.set_defaults(func=run)
 
 
 def dump_timing(path: Path, stats: CycleStats) -> None:
-    """Save the stats ring (ns per cycle) to ``path`` (.npy): one row per channel (CHANNELS)."""
+    """Save the stats ring to ``path`` (.npy): one row per channel (DUMP_ROWS: the time
+    channels in ns, then the frames drained per cycle)."""
     import numpy as np
 
-    from cps_controller.runtime.stats import CHANNELS
+    from cps_controller.runtime.stats import DUMP_ROWS
 
     try:
-        np.save(path, np.stack([stats.channel(name) for name in CHANNELS]))
+        np.save(path, np.stack([stats.channel(name) for name in DUMP_ROWS]))
     except OSError as err:
         raise CpsError(f"{path}: cannot write the timing dump: {err.strerror or err}") from err
 
