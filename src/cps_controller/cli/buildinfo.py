@@ -6,7 +6,8 @@ differs about twofold between the two.
 
 from __future__ import annotations
 
-import importlib.util
+from importlib.machinery import EXTENSION_SUFFIXES
+from pathlib import Path
 
 #: Modules of the hot path that the compiled build compiles (a subset of setup.py's COMPILED,
 #: enough to tell the builds apart).
@@ -19,13 +20,16 @@ PROBES: tuple[str, ...] = (
 
 
 def compiled_modules() -> list[str]:
-    """The probe modules that would load from a compiled extension (found, not imported:
-    ``--version`` must stay fast and light)."""
+    """The probe modules that would load from a compiled extension (looked up on disk, not
+    imported, nor their packages: ``importlib.util.find_spec`` would import each parent
+    package, the plant's among them, and ``--version`` must stay fast and light)."""
+    import cps_controller
+
+    root = Path(cps_controller.__file__).parent
     compiled = []
     for name in PROBES:
-        spec = importlib.util.find_spec(name)
-        origin = "" if spec is None or spec.origin is None else spec.origin
-        if origin and not origin.endswith(".py"):
+        stem = root.joinpath(*name.split(".")[1:])
+        if any(stem.with_name(stem.name + suffix).exists() for suffix in EXTENSION_SUFFIXES):
             compiled.append(name)
     return compiled
 

@@ -18,16 +18,15 @@ import json
 import sys
 from pathlib import Path
 
-from cps_controller.cli.progress import ProgressBar
-from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
-from cps_controller.replay.build import build_parts, open_cycle_source
-from cps_controller.replay.offline import DEFAULT_MAX_GAP_S, OfflineReplay, OfflineResult
-from cps_controller.replay.outputs import DISCARD
-from cps_controller.replay.playback import Player, parse_filter
-from cps_controller.replay.sources import LogReadError, LogSource, open_log
-from cps_controller.replay.summary import build_summary, compact_text, write_summary
-from cps_controller.replay.writers import open_writer
+
+# The replay engine (numpy, python-can, cantools, the core) is imported inside the command, not
+# here: every command module is imported to build the parser, and `--help`, `--version` or
+# `config check` must not pay for the engine (tests/test_startup.py).
+
+DEFAULT_MAX_GAP_S = 60.0
+"""Default of ``--max-gap-s``: the engine's own default (replay/blocks.py), repeated here so the
+parser needs no engine import; tests/test_startup.py checks the two agree."""
 
 EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -61,6 +60,15 @@ def run_replay(args: argparse.Namespace) -> int:
         return _run_realtime(args)
     if args.config is None:
         raise ConfigError("replay: --config FILE is needed for an offline re-run")
+    from cps_controller.cli.progress import ProgressBar
+    from cps_controller.config import load_config
+    from cps_controller.replay.build import build_parts, open_cycle_source
+    from cps_controller.replay.offline import OfflineReplay, OfflineResult
+    from cps_controller.replay.outputs import DISCARD
+    from cps_controller.replay.sources import LogReadError
+    from cps_controller.replay.summary import build_summary, compact_text, write_summary
+    from cps_controller.replay.writers import open_writer
+
     cfg = load_config(args.config, args.overrides)
     parts = build_parts(cfg)
     source = open_cycle_source(args.log, parts)
@@ -112,6 +120,9 @@ def _run_realtime(args: argparse.Namespace) -> int:
     if not args.interface or not args.channel:
         raise ConfigError("replay --realtime needs --interface and --channel")
     from cps_controller.canio.buses import open_bus
+    from cps_controller.config import BusConfig
+    from cps_controller.replay.playback import Player, parse_filter
+    from cps_controller.replay.sources import LogReadError, LogSource, open_log
 
     id_filter = parse_filter(args.id_filter)
     bus = open_bus(BusConfig(interface=args.interface, channel=args.channel))
