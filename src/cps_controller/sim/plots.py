@@ -22,7 +22,10 @@ def write_figure(series: Mapping[str, Sequence[float]], path: Path, title: str) 
     import matplotlib.pyplot as plt
 
     t = series["t_s"]
-    fig, axes = plt.subplots(7, 1, figsize=(10, 16), sharex=True, constrained_layout=True)
+    # Fixed margins, not constrained_layout: the layout engine measures every tick label of the
+    # seven panels by drawing them, which cost more than drawing the figure itself (issue 18).
+    fig, axes = plt.subplots(7, 1, figsize=(10, 16), sharex=True)
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.965, bottom=0.035, hspace=0.12)
     fig.suptitle(title)
 
     ax = axes[0]
@@ -73,5 +76,6 @@ def write_figure(series: Mapping[str, Sequence[float]], path: Path, title: str) 
 
     for ax in axes:
         ax.grid(True, lw=0.3)
-    fig.savefig(path, dpi=90)
+    # zlib level 1: a slightly larger PNG (same pixels) for a fraction of level 6's time.
+    fig.savefig(path, dpi=90, pil_kwargs={"compress_level": 1})
     plt.close(fig)
