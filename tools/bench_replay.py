@@ -7,8 +7,12 @@ BLF, reading it with the native batch reader (``fast_read_s``), and (3) a full o
 an output file the way ``cps-controller replay`` does it (the source picked by suffix, named in
 ``reader``), ``--repeat`` times (median and every run, wall and process CPU time).
 ``--reference`` also times the frame-by-frame source (python-can's reader) over the same log
-in the same run. Prints one JSON object. Uses the real core when it is importable, else the
-tests' stand-in controller (reported as ``controller``).
+in the same run. ``--processes N`` also times whole processes, N alternating pairs: a
+``cps-controller replay LOG --config FILE`` process against a bare ``python -c`` process that
+iterates ``can.LogReader`` over the same file (interpreter start and imports in both), with this
+interpreter (so run it with the compiled build's); ``process_replay_over_logreader`` is the
+median replay over the median bare read. Prints one JSON object. Uses the real core when it is
+importable, else the tests' stand-in controller (reported as ``controller``).
 
     .venv/bin/python tools/bench_replay.py [--minutes 10] [--suffix .blf] [--keep DIR]
         [--reuse] [--reference] [--repeat N]
@@ -18,7 +22,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -88,6 +95,49 @@ def _summary(prefix: str, runs: list[_Timed], frames: int) -> dict[str, object]:
             f"{prefix}_speed_factor": round(runs[0].span_s / wall, 1)}
 
 
+BARE_READ = ("import sys, can\n"
+             "frames = sum(1 for _ in can.LogReader(sys.argv[1]))\n"
+             "print(frames)\n")
+
+
+def _process_s(command: list[str]) -> tuple[float, float]:
+    """Wall and CPU time (user + system) of one whole process, s (it must succeed)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, check=False, cwd=ROOT)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    if done.returncode != 0:
+        raise SystemExit(f"bench_replay: {' '.join(command)}: exit {done.returncode}\n"
+                         f"{done.stderr[-2000:]}")
+    return wall, cpu
+
+
+def _processes(log: Path, config: Path, pairs: int, span_s: float) -> dict[str, object]:
+    """Alternating whole processes: the bare LogReader iteration, then the replay."""
+    bare: list[tuple[float, float]] = []
+    replay: list[tuple[float, float]] = []
+    for _ in range(pairs):
+        bare.append(_process_s([sys.executable, "-c", BARE_READ, str(log)]))
+        replay.append(_process_s([sys.executable, "-m", "cps_controller", "--log-level",
+                                  "warning", "replay", str(log), "--config", str(config)]))
+    bare_s, replay_s = (statistics.median(w for w, _ in bare),
+                        statistics.median(w for w, _ in replay))
+    bare_cpu, replay_cpu = (statistics.median(c for _, c in bare),
+                            statistics.median(c for _, c in replay))
+    return {"process_logreader_s": round(bare_s, 3),
+            "process_logreader_runs_s": [round(w, 3) for w, _ in bare],
+            "process_logreader_cpu_s": round(bare_cpu, 3),
+            "process_replay_s": round(replay_s, 3),
+            "process_replay_runs_s": [round(w, 3) for w, _ in replay],
+            "process_replay_cpu_s": round(replay_cpu, 3),
+            "process_replay_over_logreader": round(replay_s / bare_s, 2),
+            "process_replay_over_logreader_cpu": round(replay_cpu / bare_cpu, 2),
+            "process_replay_speed_factor": round(span_s / replay_s, 1),
+            "process_replay_speed_factor_cpu": round(span_s / replay_cpu, 1)}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -99,7 +149,10 @@ def main() -> int:
     parser.add_argument("--reference", action="store_true",
                         help="also time the frame-by-frame source (python-can's reader)")
     parser.add_argument("--repeat", type=int, default=1, help="replays per source (median)")
+    parser.add_argument("--processes", type=int, default=0, metavar="N",
+                        help="also N alternating pairs of whole processes (bare read, replay)")
     args = parser.parse_args()
+    load_before = os.getloadavg()[0]
     cfg = load_config(args.config)
     cycles = round(args.minutes * 60.0 / cfg.cycle.period_s)
     folder = args.keep or Path(tempfile.mkdtemp(prefix="bench_replay_"))
@@ -136,6 +189,12 @@ def main() -> int:
         runs = [_time_replay(cfg, folder / f"reference{args.suffix}",
                              lambda _parts: _frame_by_frame(log)) for _ in range(repeat)]
         report.update(_summary("reference_replay", runs, frames))
+    if args.processes:
+        report.update(_processes(log, args.config, args.processes, runs[0].span_s))
+    from cps_controller.cli.buildinfo import build_kind
+
+    report["build"] = build_kind()
+    report["load_average_before_after"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     print(json.dumps(report))
     return 0
 
