@@ -17,8 +17,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cps_controller.errors import ConfigError
+
+if TYPE_CHECKING:
+    from cps_controller.config import CpsConfig
+    from cps_controller.replay.offline import ReplayParts
 
 # The replay engine (numpy, python-can, cantools, the core) is imported inside the command, not
 # here: every command module is imported to build the parser, and `--help`, `--version` or
@@ -55,6 +60,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.set_defaults(func=run_replay)
 
 
+def build_parts(cfg: CpsConfig) -> ReplayParts:
+    """The replay's parts (core, ports, checker) for ``cfg``: the engine's own, imported on
+    use; a module-level name so that tests can hand in a stand-in controller."""
+    from cps_controller.replay.build import build_parts as build
+
+    return build(cfg)
+
+
 def run_replay(args: argparse.Namespace) -> int:
     if args.realtime:
         return _run_realtime(args)
@@ -62,7 +75,7 @@ def run_replay(args: argparse.Namespace) -> int:
         raise ConfigError("replay: --config FILE is needed for an offline re-run")
     from cps_controller.cli.progress import ProgressBar
     from cps_controller.config import load_config
-    from cps_controller.replay.build import build_parts, open_cycle_source
+    from cps_controller.replay.build import open_cycle_source
     from cps_controller.replay.offline import OfflineReplay, OfflineResult
     from cps_controller.replay.outputs import DISCARD
     from cps_controller.replay.sources import LogReadError
