@@ -68,16 +68,23 @@ class IdleController:
         return StepResult()
 
 
-class FeedingClock(SimulatedClock):
-    """A simulated clock that queues ``per_cycle`` frames on the bus at every deadline."""
+class FeedingClock:
+    """A simulated clock that queues ``per_cycle`` frames on the bus at every deadline (a
+    wrapper, not a subclass: the compiled build's SimulatedClock cannot be subclassed)."""
 
     def __init__(self, bus: QueueBus, per_cycle: int) -> None:
-        super().__init__(start_ns=10**9)
+        self.clock = SimulatedClock(start_ns=10**9)
         self.bus = bus
         self.per_cycle = per_cycle
 
+    def now_ns(self) -> int:
+        return self.clock.now_ns()
+
+    def cpu_ns(self) -> int:
+        return self.clock.cpu_ns()
+
     def sleep_until_ns(self, deadline_ns: int) -> None:
-        super().sleep_until_ns(deadline_ns)
+        self.clock.sleep_until_ns(deadline_ns)
         self.bus.rx.extend(can.Message(arbitration_id=0x20, data=[0] * 8)
                            for _ in range(self.per_cycle))
 
