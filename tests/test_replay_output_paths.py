@@ -12,6 +12,7 @@ import pytest
 
 from cps_controller.cli import main as cli
 from cps_controller.cli.commands import replay as replay_command
+from cps_controller.replay.offline import OfflineReplay
 from replay_stand_in import CONFIG, config, record_log, stand_in_parts
 
 
@@ -83,7 +84,7 @@ def test_outputs_appear_only_when_complete(tmp_path: Path, stand_in: None,
     def interrupted(*_args: object, **_kw: object) -> None:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(replay_command.OfflineReplay, "run", interrupted)
+    monkeypatch.setattr(OfflineReplay, "run", interrupted)
     status = cli.main(["replay", str(log), "--config", str(CONFIG), "--output", str(out)])
     assert status == 130
     assert out.read_bytes() == b"an older complete file"

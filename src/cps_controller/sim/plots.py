@@ -58,8 +58,13 @@ def draw_figure(panels: Sequence[Panel], path: Path, title: str, *,
     import matplotlib.pyplot as plt
 
     steps = len(panels) + 1
-    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.3 * len(panels)), sharex=True,
-                             constrained_layout=True, squeeze=False)
+    height_in = 2.3 * len(panels)
+    # Fixed margins, not constrained_layout: the layout engine measures every tick label of the
+    # panels by drawing them, which cost more than drawing the figure itself (issue 18). The
+    # margins are fixed in inches (0.56 in at top and bottom), whatever the number of panels.
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, height_in), sharex=True, squeeze=False)
+    fig.subplots_adjust(left=0.09, right=0.98, top=1 - 0.56 / height_in,
+                        bottom=0.56 / height_in, hspace=0.12)
     fig.suptitle(title)
     for index, (panel, ax) in enumerate(zip(panels, axes[:, 0], strict=True)):
         for trace in panel.traces:
@@ -79,7 +84,8 @@ def draw_figure(panels: Sequence[Panel], path: Path, title: str, *,
         if progress is not None:
             progress((index + 1) / steps)
     axes[-1, 0].set_xlabel("time [s]")
-    fig.savefig(path, dpi=90)
+    # zlib level 1: a slightly larger PNG (same pixels) for a fraction of level 6's time.
+    fig.savefig(path, dpi=90, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     if progress is not None:
         progress(1.0)

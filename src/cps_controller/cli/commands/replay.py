@@ -25,30 +25,24 @@ import math
 import sys
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from cps_controller.cli.progress import ProgressBar
-from cps_controller.config import BusConfig, load_config
 from cps_controller.errors import ConfigError
-from cps_controller.files import atomic_path, refuse_input_as_output
-from cps_controller.replay.batch_source import BatchSource
-from cps_controller.replay.build import build_parts, open_cycle_source
-from cps_controller.replay.frame_source import MessageSource
-from cps_controller.replay.offline import (
-    DEFAULT_MAX_GAP_S,
-    OfflineReplay,
-    OfflineResult,
-    ReplayParts,
-)
-from cps_controller.replay.outputs import DISCARD
-from cps_controller.replay.playback import Player, parse_filter
-from cps_controller.replay.sources import LogReadError, LogSource, log_format, open_log
-from cps_controller.replay.summary import (
-    build_summary,
-    compact_text,
-    nothing_replayed,
-    write_summary,
-)
-from cps_controller.replay.writers import open_writer
+
+if TYPE_CHECKING:
+    from cps_controller.config import CpsConfig
+    from cps_controller.replay.batch_source import BatchSource
+    from cps_controller.replay.frame_source import MessageSource
+    from cps_controller.replay.offline import OfflineResult, ReplayParts
+    from cps_controller.replay.sources import LogReadError
+
+# The replay engine (numpy, python-can, cantools, the core) is imported inside the command, not
+# here: every command module is imported to build the parser, and `--help`, `--version` or
+# `config check` must not pay for the engine (tests/test_startup.py).
+
+DEFAULT_MAX_GAP_S = 60.0
+"""Default of ``--max-gap-s``: the engine's own default (replay/blocks.py), repeated here so the
+parser needs no engine import; tests/test_startup.py checks the two agree."""
 
 EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -122,11 +116,30 @@ def _positive_s(text: str) -> float:
     return value
 
 
+def build_parts(cfg: CpsConfig) -> ReplayParts:
+    """The replay's parts (core, ports, checker) for ``cfg``: the engine's own, imported on
+    use; a module-level name so that tests can hand in a stand-in controller."""
+    from cps_controller.replay.build import build_parts as build
+
+    return build(cfg)
+
+
 def run_replay(args: argparse.Namespace) -> int:
     if args.realtime:
         return _run_realtime(args)
     if args.config is None:
         raise ConfigError("replay: --config FILE is needed for an offline re-run")
+    from cps_controller.config import load_config
+    from cps_controller.files import atomic_path, refuse_input_as_output
+    from cps_controller.replay.build import open_cycle_source
+    from cps_controller.replay.sources import log_format
+    from cps_controller.replay.summary import (
+        build_summary,
+        compact_text,
+        nothing_replayed,
+        write_summary,
+    )
+
     inputs = [args.log, args.config]
     for output, what in ((args.output, "--output"), (args.summary, "--summary"),
                          (args.plot, "--plot")):
@@ -196,6 +209,12 @@ def _rerun(args: argparse.Namespace, parts: ReplayParts, source: MessageSource |
            output: Path | None) -> tuple[OfflineResult, LogReadError | None]:
     """The offline re-run of ``source`` into ``output`` (None: discarded); a read error midway
     is returned with the result so far (the output holds what was produced before it)."""
+    from cps_controller.cli.progress import ProgressBar
+    from cps_controller.replay.offline import OfflineReplay
+    from cps_controller.replay.outputs import DISCARD
+    from cps_controller.replay.sources import LogReadError
+    from cps_controller.replay.writers import open_writer
+
     log = source.log
     assert log is not None  # open_cycle_source always reads from a file
     progress = ProgressBar(1.0, f"replay {args.log.name}")
@@ -222,6 +241,9 @@ def _run_realtime(args: argparse.Namespace) -> int:
     if not args.interface or not args.channel:
         raise ConfigError("replay --realtime needs --interface and --channel")
     from cps_controller.canio.buses import open_bus
+    from cps_controller.config import BusConfig
+    from cps_controller.replay.playback import Player, parse_filter
+    from cps_controller.replay.sources import LogReadError, LogSource, open_log
 
     id_filter = parse_filter(args.id_filter)
     bus = open_bus(BusConfig(interface=args.interface, channel=args.channel))
