@@ -77,3 +77,27 @@ class Period:
     def cycles(self, duration_s: float, rounding: Rounding) -> int:
         """``duration_s`` in whole cycles of this period (:func:`cycles_of`)."""
         return cycles_of(duration_s, self.s, rounding)
+
+
+# --- units of CAN signals ------------------------------------------------------------------
+# The controller's edge speaks bar, mA, %, mm, mm/s and kN (the contract's DBC units); a DBC
+# signal in another unit is converted by the factor below, once, when its codec is built.
+PSI_TO_BAR: Final = 0.06894757293168361  # 6894.757293168361 Pa (1 lbf/in²)
+
+#: Per quantity: the unit the controller speaks and the factors to it from each known unit
+#: string (matched case-insensitively, blanks stripped; "‰" and "permille" are per mille).
+SIGNAL_UNITS: Final[dict[str, tuple[str, dict[str, float]]]] = {
+    "pressure": ("bar", {"bar": 1.0, "mbar": 1e-3, "kpa": 1e-2, "mpa": 10.0, "psi": PSI_TO_BAR}),
+    "current": ("mA", {"ma": 1.0, "a": 1000.0}),
+    "ratio": ("%", {"%": 1.0, "‰": 0.1, "permille": 0.1, "per mille": 0.1}),
+    "length": ("mm", {"mm": 1.0, "m": 1000.0}),
+    "speed": ("mm/s", {"mm/s": 1.0, "m/s": 1000.0}),
+    "force": ("kN", {"kn": 1.0, "n": 1e-3}),
+}
+
+
+def signal_unit_factor(quantity: str, unit: str) -> float | None:
+    """The factor from ``unit`` to the controller's unit of ``quantity`` (a key of
+    :data:`SIGNAL_UNITS`), or None for a unit not known for that quantity (or empty)."""
+    _target, factors = SIGNAL_UNITS[quantity]
+    return factors.get(unit.strip().lower())

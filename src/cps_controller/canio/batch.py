@@ -84,6 +84,10 @@ def batch_unsupported(contract: Contract) -> str | None:
     contract (a contract does not change once built).
     """
     for group in contract.groups:
+        codec = contract.message(group)
+        if codec.is_extended_id or codec.e2e_kind == "j1939":
+            # The arrays' classification knows 11-bit IDs and our E2E only: the frame path.
+            return f"group {group}: 29-bit ID or J1939 E2E (the frame-by-frame path handles it)"
         if not batch_supported(contract, group):
             return f"group {group}: message longer than 8 bytes or signals wider than 52 bits"
         frame = contract.sender(group).frame({}, 0.0)

@@ -134,23 +134,46 @@ def build_signal(signal: Any, message_name: str, length_bytes: int) -> SignalCod
 
 
 def is_crc_signal(name: str) -> bool:
-    """Whether a signal name marks the E2E CRC (``CRC``, ``Crc8``, ``E2E_CRC`` ...)."""
+    """Whether a signal name marks the E2E CRC (``CRC``, ``Crc8``, ``E2E_CRC`` ...): ``auto``."""
     return "crc" in name.lower()
 
 
 def is_counter_signal(name: str) -> bool:
-    """Whether a signal name marks the alive counter (``AliveCounter``, ``MsgCnt`` ...)."""
+    """Whether a name marks the alive counter (``AliveCounter``, ``MsgCnt`` ...): ``auto``."""
     lowered = name.lower()
     return "alive" in lowered or lowered.endswith(("counter", "cnt"))
+
+
+@dataclass(frozen=True, slots=True)
+class E2ESpec:
+    """How one message is protected, as configured (``[can.messages.<Name>]``).
+
+    ``kind``: ``auto`` (our layout when signals named like a CRC and a counter sit at bits
+    0..7 and 8..11, else none; signals in ``exclude`` - the ones roles use - never count),
+    ``none``, ``ours`` or ``j1939``. The signal names are the DBC's.
+    """
+
+    kind: str = "auto"
+    crc_signal: str | None = None
+    counter_signal: str | None = None
+    checksum_signal: str | None = None
+    exclude: frozenset[str] = frozenset()
+
+
+# Module names: inside MessageCodec the field ``e2e`` hides the module.
+_OUR_COUNTER_SHIFT = e2e.COUNTER_SHIFT
+_OUR_COUNTER_MASK = e2e.COUNTER_MASK
 
 
 @dataclass(frozen=True, slots=True)
 class MessageCodec:
     """A DBC message precompiled: ID, length, period, E2E layout and every signal's codec.
 
-    ``e2e`` is true when the message carries a CRC signal at bits 0..7 and an alive counter at
-    bits 8..11 (little-endian), the contract's layout; such signals are filled by the codec.
-    ``cycle_time_s`` is the GenMsgCycleTime (None when the DBC gives none).
+    ``e2e_kind`` is how the frames are protected: ``ours`` (``e2e`` true: a CRC signal at bits
+    0..7 and an alive counter at bits 8..11, little-endian), ``j1939`` (a counter and a 4-bit
+    checksum at the DBC's positions, Intel) or ``none``; E2E signals are filled by the codec.
+    ``counter_shift``/``counter_mask`` place the counter (ours: 8, 0xF), ``checksum_shift`` the
+    J1939 checksum. ``cycle_time_s`` is the GenMsgCycleTime (None when the DBC gives none).
     """
 
     name: str
@@ -164,11 +187,17 @@ class MessageCodec:
     crc_signal: str | None
     counter_signal: str | None
     id_state: int  # CRC register after the ID bytes
+    e2e_kind: str = "none"
+    checksum_signal: str | None = None
+    counter_shift: int = _OUR_COUNTER_SHIFT
+    counter_mask: int = _OUR_COUNTER_MASK
+    checksum_shift: int = 0
+    id_sum: int = 0  # J1939 checksum: the sum of the ID's four bytes
 
     @property
     def data_signals(self) -> tuple[SignalCodec, ...]:
-        """The signals a caller provides (all but CRC and counter)."""
-        e2e_names = (self.crc_signal, self.counter_signal)
+        """The signals a caller provides (all but CRC/checksum and counter)."""
+        e2e_names = (self.crc_signal, self.counter_signal, self.checksum_signal)
         return tuple(s for s in self.signals if s.name not in e2e_names)
 
     def signal(self, name: str) -> SignalCodec:
@@ -194,10 +223,17 @@ class MessageCodec:
             else:
                 big |= bits
         word = little | int.from_bytes(big.to_bytes(self.length, "big"), "little")
+        return self.protect(word, counter).to_bytes(self.length, "little")
+
+    def protect(self, word: int, counter: int) -> int:
+        """The payload word (little-endian int, E2E fields zero) with counter and CRC/checksum."""
         if self.e2e:
             word |= (counter & e2e.COUNTER_MASK) << e2e.COUNTER_SHIFT
             word |= e2e.e2e_crc_of_word(self.id_state, word)
-        return word.to_bytes(self.length, "little")
+        elif self.e2e_kind == "j1939":
+            word |= (counter & self.counter_mask) << self.counter_shift
+            word |= e2e.j1939_checksum(self.id_sum, word, self.length) << self.checksum_shift
+        return word
 
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
         """Every signal's physical value (E2E signals as raw numbers); no checks at all."""
@@ -212,8 +248,10 @@ class MessageCodec:
         return result
 
 
-def build_message(message: Any) -> MessageCodec:
-    """Precompile a cantools message; ContractError naming the message if it is unsupported."""
+def build_message(message: Any, spec: E2ESpec | None = None) -> MessageCodec:
+    """Precompile a cantools message protected as ``spec`` says (default ``auto``);
+    ContractError naming the message if it is unsupported or the E2E layout does not fit."""
+    spec = spec or E2ESpec()
     name = str(message.name)
     if getattr(message, "is_fd", False):
         raise ContractError(f"message {name}: CAN FD frames are not supported (classic only)")
@@ -221,42 +259,83 @@ def build_message(message: Any) -> MessageCodec:
         raise ContractError(f"message {name}: multiplexed messages are not supported")
     length = int(message.length)
     signals = tuple(build_signal(s, name, length) for s in message.signals)
-    crc = [s for s in signals if is_crc_signal(s.name)]
-    counter = [s for s in signals if is_counter_signal(s.name)]
+    extended = bool(message.is_extended_frame)
+    frame_id = int(message.frame_id)
+    cycle_ms = message.cycle_time
+    common: dict[str, Any] = {
+        "name": name, "frame_id": frame_id, "length": length, "is_extended_id": extended,
+        "cycle_time_s": None if not cycle_ms else float(cycle_ms) / 1000.0,
+        "senders": tuple(str(s) for s in (message.senders or ())), "signals": signals,
+    }
+    if spec.kind == "j1939":
+        return _j1939_message(common, spec)
+    if spec.kind == "none":
+        return MessageCodec(**common, e2e=False, crc_signal=None, counter_signal=None,
+                            id_state=0)
+    crc, counter = _ours_signals(name, signals, spec)
+    if crc is None or counter is None:
+        return MessageCodec(**common, e2e=False, crc_signal=None, counter_signal=None,
+                            id_state=0)
+    crc_ok = crc.little_endian and crc.start == 0 and crc.length == 8
+    counter_ok = counter.little_endian and counter.start == 8 and counter.length == 4
+    if not (crc_ok and counter_ok) or length != e2e.E2E_FRAME_LENGTH:
+        raise ContractError(
+            f"message {name}: E2E layout must be {crc.name} at bits 0..7, "
+            f"{counter.name} at bits 8..11 (Intel) in an 8-byte frame; found "
+            f"{crc.name} {crc.start}|{crc.length}, {counter.name} "
+            f"{counter.start}|{counter.length}, length {length}"
+        )
+    return MessageCodec(**common, e2e=True, crc_signal=crc.name, counter_signal=counter.name,
+                        id_state=e2e.id_crc_state(frame_id, extended), e2e_kind="ours")
+
+
+def _named(name: str, signals: tuple[SignalCodec, ...], wanted: str, what: str) -> SignalCodec:
+    for sig in signals:
+        if sig.name == wanted:
+            return sig
+    raise ContractError(f"message {name}: no {what} signal {wanted!r}; its signals are "
+                        f"{[s.name for s in signals]}")
+
+
+def _ours_signals(name: str, signals: tuple[SignalCodec, ...],
+                  spec: E2ESpec) -> tuple[SignalCodec | None, SignalCodec | None]:
+    """The CRC and counter signals of ``ours`` (named in the spec) or ``auto`` (by pattern)."""
+    if spec.kind == "ours":
+        return (_named(name, signals, spec.crc_signal or "CRC", "CRC"),
+                _named(name, signals, spec.counter_signal or "AliveCounter", "counter"))
+    free = [s for s in signals if s.name not in spec.exclude]
+    crc = [s for s in free if is_crc_signal(s.name)]
+    counter = [s for s in free if is_counter_signal(s.name) and not is_crc_signal(s.name)]
     if len(crc) > 1 or len(counter) > 1:
         raise ContractError(
             f"message {name}: more than one CRC or alive-counter signal "
-            f"({[s.name for s in crc + counter]})"
+            f"({[s.name for s in crc + counter]}); name them in [can.messages.{name}]"
         )
-    protected = bool(crc or counter)
-    if protected:
-        if not (crc and counter):
-            raise ContractError(
-                f"message {name}: has {'a CRC' if crc else 'an alive counter'} signal but not "
-                f"the other; E2E needs both (CRC at bits 0..7, counter at bits 8..11)"
-            )
-        crc_ok = crc[0].little_endian and crc[0].start == 0 and crc[0].length == 8
-        counter_ok = counter[0].little_endian and counter[0].start == 8 and counter[0].length == 4
-        if not (crc_ok and counter_ok) or length != e2e.E2E_FRAME_LENGTH:
-            raise ContractError(
-                f"message {name}: E2E layout must be {crc[0].name} at bits 0..7, "
-                f"{counter[0].name} at bits 8..11 (Intel) in an 8-byte frame; found "
-                f"{crc[0].name} {crc[0].start}|{crc[0].length}, {counter[0].name} "
-                f"{counter[0].start}|{counter[0].length}, length {length}"
-            )
-        if message.is_extended_frame:
-            raise ContractError(f"message {name}: E2E covers an 11-bit ID; this one is 29-bit")
-    cycle_ms = message.cycle_time
+    if bool(crc) != bool(counter):
+        raise ContractError(
+            f"message {name}: has {'a CRC' if crc else 'an alive counter'} signal but not "
+            f"the other; E2E needs both (CRC at bits 0..7, counter at bits 8..11), or set "
+            f"[can.messages.{name}] e2e = \"none\""
+        )
+    return (crc[0], counter[0]) if crc else (None, None)
+
+
+def _j1939_message(common: dict[str, Any], spec: E2ESpec) -> MessageCodec:
+    name = common["name"]
+    signals = common["signals"]
+    counter = _named(name, signals, spec.counter_signal or "", "counter")
+    checksum = _named(name, signals, spec.checksum_signal or "", "checksum")
+    if not (counter.little_endian and checksum.little_endian) or checksum.length != 4 \
+            or not 1 <= counter.length <= 8 or counter.signed or checksum.signed:
+        raise ContractError(
+            f"message {name}: a J1939 counter (1..8 bits) and checksum (4 bits) must be "
+            f"unsigned Intel signals; found {counter.name} {counter.start}|{counter.length}, "
+            f"{checksum.name} {checksum.start}|{checksum.length}"
+        )
+    frame_id = common["frame_id"]
     return MessageCodec(
-        name=name,
-        frame_id=int(message.frame_id),
-        length=length,
-        is_extended_id=bool(message.is_extended_frame),
-        cycle_time_s=None if not cycle_ms else float(cycle_ms) / 1000.0,
-        senders=tuple(str(s) for s in (message.senders or ())),
-        signals=signals,
-        e2e=protected,
-        crc_signal=crc[0].name if crc else None,
-        counter_signal=counter[0].name if counter else None,
-        id_state=e2e.id_crc_state(int(message.frame_id)) if protected else 0,
+        **common, e2e=False, crc_signal=None, counter_signal=counter.name, id_state=0,
+        e2e_kind="j1939", checksum_signal=checksum.name, counter_shift=counter.shift,
+        counter_mask=counter.mask, checksum_shift=checksum.shift,
+        id_sum=sum(frame_id.to_bytes(4, "little")),
     )

@@ -31,6 +31,20 @@ import cantools
 
 from cps_controller.canio.codec import MessageCodec, build_message
 from cps_controller.canio.endpoints import FrameReceiver, FrameSender, RoleBinding
+from cps_controller.canio.ids import (
+    J1939_PGN_BITS,
+    FrameMatcher,
+    J1939Match,
+    describe_key,
+    frame_key,
+)
+from cps_controller.canio.mapping import (
+    check_finite,
+    e2e_spec,
+    in_controller_units,
+    is_j1939,
+    role_unit_factor,
+)
 from cps_controller.config import DEFAULT_ROLES, CpsConfig
 from cps_controller.errors import ContractError
 from cps_controller.resources import data_root
@@ -78,69 +92,119 @@ class Contract:
         timeouts_s: Mapping[str, float] | None = None,
         max_counter_jump: int = DEFAULT_MAX_COUNTER_JUMP,
         check_e2e: bool = True,
+        messages: Mapping[str, Any] | None = None,
+        units: Mapping[str, str] | None = None,
+        explicit_roles: set[str] | None = None,
     ) -> None:
         self.dbc_path = dbc_path
         self.max_counter_jump = max_counter_jump
         self.check_e2e = check_e2e
         self._database = database
-        messages = {str(m.name): m for m in database.messages}
-        codecs: dict[str, MessageCodec] = {}
+        self._settings: Mapping[str, Any] = messages or {}
+        self._units: Mapping[str, str] = units or {}
+        self._explicit = set(roles) if explicit_roles is None else explicit_roles
+        self._messages = {str(m.name): m for m in database.messages}
+        self._codecs: dict[str, MessageCodec] = {}
         self._bindings: dict[str, RoleBinding] = {}
         self._group_codec: dict[str, MessageCodec] = {}
+        targets = {role: _split_target(role, roles.get(role, DEFAULT_ROLES[role]))
+                   for group_roles in GROUPS.values() for role in group_roles}
         for group, group_roles in GROUPS.items():
-            targets = {role: _split_target(role, roles.get(role, DEFAULT_ROLES[role]))
-                       for role in group_roles}
-            for role, (message_name, signal_name) in targets.items():
-                if message_name not in messages:
-                    raise ContractError(
-                        f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: no message "
-                        f"{message_name!r}; the DBC has {sorted(messages)}"
-                    )
-                if message_name not in codecs:
-                    try:
-                        codecs[message_name] = build_message(messages[message_name])
-                    except ContractError as err:
-                        raise ContractError(f"{dbc_path}: {err}") from err
-                codec = codecs[message_name]
-                names = [s.name for s in codec.signals]
-                if signal_name not in names:
-                    raise ContractError(
-                        f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: message "
-                        f"{message_name} has no signal {signal_name!r}; its signals are {names}"
-                    )
-                if signal_name in (codec.crc_signal, codec.counter_signal):
-                    raise ContractError(
-                        f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: that signal "
-                        f"is the message's E2E CRC/alive counter, filled by the codec"
-                    )
-            used = sorted({message for message, _ in targets.values()})
-            if len(used) != 1:
-                listing = ", ".join(f"{r} -> {m}.{s}" for r, (m, s) in targets.items())
-                raise ContractError(
-                    f"{dbc_path}: the roles of group {group!r} must live in one message, "
-                    f"found {used}: {listing}"
-                )
-            codec = codecs[used[0]]
-            self._group_codec[group] = codec
-            for role, (message_name, signal_name) in targets.items():
-                self._bindings[role] = RoleBinding(
-                    role, group, message_name, codec.signal(signal_name)
-                )
-        by_id: dict[int, str] = {}
-        for group, codec in self._group_codec.items():
-            other = by_id.get(codec.frame_id)
-            if other is not None:
-                raise ContractError(
-                    f"{dbc_path}: groups {other!r} and {group!r} both map to message "
-                    f"{codec.name} (ID 0x{codec.frame_id:X}); each group needs its own message"
-                )
-            by_id[codec.frame_id] = group
-        self._group_by_id = by_id
+            self._resolve_group(group, {role: targets[role] for role in group_roles}, targets)
+        self._index_keys()
         self.timeouts_s: dict[str, float] = {
             group: _default_timeout_s(codec) for group, codec in self._group_codec.items()
         }
         if timeouts_s:
             self.timeouts_s.update(timeouts_s)
+        for group, codec in self._group_codec.items():
+            settings = self._settings.get(codec.name)
+            if settings is not None and settings.timeout_ms is not None:
+                self.timeouts_s[group] = settings.timeout_ms / 1000.0
+
+    def _codec_of(self, role: str, message_name: str, signal_name: str,
+                  targets: Mapping[str, tuple[str, str]]) -> MessageCodec:
+        """The precompiled message a role names (built once, E2E as configured)."""
+        dbc_path = self.dbc_path
+        if message_name not in self._messages:
+            if role not in self._explicit:
+                raise ContractError(
+                    f"{dbc_path}: required role {role!r} is not mapped: add "
+                    f"{role} = \"Message.Signal\" to [can.roles] (the DBC's messages are "
+                    f"{sorted(self._messages)})"
+                )
+            raise ContractError(
+                f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: no message "
+                f"{message_name!r}; the DBC has {sorted(self._messages)}"
+            )
+        codec = self._codecs.get(message_name)
+        if codec is None:
+            message = self._messages[message_name]
+            used = {s for m, s in targets.values() if m == message_name}
+            try:
+                check_finite(message)
+                codec = build_message(message, e2e_spec(self._settings.get(message_name), used))
+            except ContractError as err:
+                raise ContractError(f"{dbc_path}: {err}") from err
+            self._codecs[message_name] = codec
+        return codec
+
+    def _resolve_group(self, group: str, targets: Mapping[str, tuple[str, str]],
+                       every: Mapping[str, tuple[str, str]]) -> None:
+        dbc_path = self.dbc_path
+        for role, (message_name, signal_name) in targets.items():
+            codec = self._codec_of(role, message_name, signal_name, every)
+            names = [s.name for s in codec.signals]
+            if signal_name not in names:
+                raise ContractError(
+                    f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: message "
+                    f"{message_name} has no signal {signal_name!r}; its signals are {names}"
+                )
+            if signal_name in (codec.crc_signal, codec.counter_signal, codec.checksum_signal):
+                raise ContractError(
+                    f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: that signal "
+                    f"is the message's E2E CRC/checksum/counter, filled by the codec"
+                )
+        used = sorted({message for message, _ in targets.values()})
+        if len(used) != 1:
+            listing = ", ".join(f"{r} -> {m}.{s}" for r, (m, s) in targets.items())
+            raise ContractError(
+                f"{dbc_path}: the roles of group {group!r} must live in one message, "
+                f"found {used}: {listing}"
+            )
+        codec = self._codecs[used[0]]
+        self._group_codec[group] = codec
+        for role, (message_name, signal_name) in targets.items():
+            sig = codec.signal(signal_name)
+            try:
+                factor = role_unit_factor(role, message_name, sig, self._units.get(role))
+            except ContractError as err:
+                raise ContractError(f"{dbc_path}: {err}") from err
+            self._bindings[role] = RoleBinding(
+                role, group, message_name, in_controller_units(sig, factor, role)
+            )
+
+    def _index_keys(self) -> None:
+        """Frame keys (:mod:`.ids`) per group; each group needs a message of its own."""
+        by_key: dict[int, str] = {}
+        j1939: list[J1939Match] = []
+        self._key_of_group: dict[str, int] = {}
+        for group, codec in self._group_codec.items():
+            key = frame_key(codec.frame_id, codec.is_extended_id)
+            other = by_key.get(key)
+            if other is not None:
+                raise ContractError(
+                    f"{self.dbc_path}: groups {other!r} and {group!r} both map to message "
+                    f"{codec.name} (ID {describe_key(key)}); each group needs its own message"
+                )
+            by_key[key] = group
+            self._key_of_group[group] = key
+            settings = self._settings.get(codec.name)
+            if is_j1939(self._messages[codec.name], settings):
+                source = None if settings is None else settings.source_address
+                j1939.append(J1939Match(key, codec.frame_id & J1939_PGN_BITS, source))
+        self._group_by_id = by_key
+        self.matcher = FrameMatcher(set(by_key), j1939)
 
     # --- construction ---------------------------------------------------------------------
 
@@ -153,8 +217,12 @@ class Contract:
         timeouts_s: Mapping[str, float] | None = None,
         max_counter_jump: int = DEFAULT_MAX_COUNTER_JUMP,
         check_e2e: bool = True,
+        messages: Mapping[str, Any] | None = None,
+        units: Mapping[str, str] | None = None,
+        explicit_roles: set[str] | None = None,
     ) -> Contract:
-        """Load a DBC and resolve ``roles`` (role -> "Message.Signal"; missing -> default)."""
+        """Load a DBC and resolve ``roles`` (role -> "Message.Signal"; missing -> default);
+        ``messages`` are ``[can.messages]`` settings by name, ``units`` ``[can.units]``."""
         path = Path(path)
         return cls(
             load_database(path),
@@ -163,6 +231,9 @@ class Contract:
             timeouts_s=timeouts_s,
             max_counter_jump=max_counter_jump,
             check_e2e=check_e2e,
+            messages=messages,
+            units=units,
+            explicit_roles=explicit_roles,
         )
 
     @classmethod
@@ -185,6 +256,9 @@ class Contract:
             timeouts_s=timeouts_s,
             max_counter_jump=cfg.e2e.max_counter_jump,
             check_e2e=cfg.e2e.enabled,
+            messages=cfg.can.messages,
+            units=cfg.can.units,
+            explicit_roles=set(cfg.can.roles),
         )
 
     # --- queries --------------------------------------------------------------------------
@@ -222,9 +296,15 @@ class Contract:
         """Every role binding, in group order."""
         return tuple(self._bindings[role] for roles in GROUPS.values() for role in roles)
 
-    def group_of(self, arbitration_id: int) -> str | None:
-        """The group whose message has this 11-bit ID, or None."""
-        return self._group_by_id.get(arbitration_id)
+    def group_of(self, arbitration_id: int, is_extended: bool = False) -> str | None:
+        """The group whose message a frame with this ID belongs to (J1939 by PGN), or None."""
+        key = self.matcher.key_of(arbitration_id, is_extended)
+        return None if key is None else self._group_by_id.get(key)
+
+    def key(self, group: str) -> int:
+        """The frame key (:func:`.ids.frame_key`) of a group's message."""
+        self.message(group)
+        return self._key_of_group[group]
 
     # --- codecs -----------------------------------------------------------------------------
 

@@ -66,9 +66,19 @@ def crc8_sae_j1850(data: bytes | bytearray | Iterable[int]) -> int:
     return crc8_update(CRC8_INIT, data) ^ CRC8_XOROUT
 
 
-def id_crc_state(arbitration_id: int) -> int:
-    """CRC register after the two ID bytes (low byte first) of an 11-bit ID (0..0x7FF)."""
-    return crc8_update(CRC8_INIT, (arbitration_id & 0xFF, (arbitration_id >> 8) & 0xFF))
+def id_crc_state(arbitration_id: int, extended: bool = False) -> int:
+    """CRC register after the ID bytes, low byte first: two of an 11-bit ID (0..0x7FF), four
+    of a 29-bit ID (``extended``; our layout over a 29-bit ID, docs/can-mapping.md)."""
+    count = 4 if extended else 2
+    return crc8_update(CRC8_INIT, arbitration_id.to_bytes(8, "little")[:count])
+
+
+def j1939_checksum(id_sum: int, word: int, length: int) -> int:
+    """The J1939-71 style 4-bit message checksum (as TSC1's): the sum of the payload bytes
+    (checksum bits zero, counter in place) plus ``id_sum`` (the four ID bytes' sum), folded:
+    ``((sum >> 4) + sum) & 0xF``. ``word`` is the payload as a little-endian integer."""
+    total = id_sum + sum(word.to_bytes(length, "little"))
+    return ((total >> 4) + total) & 0xF
 
 
 def e2e_crc(arbitration_id: int, payload: bytes | bytearray) -> int:

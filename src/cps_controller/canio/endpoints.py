@@ -93,8 +93,10 @@ class FrameSender:
         self._extended = codec.is_extended_id
         self._length = codec.length
         self._e2e = codec.e2e
+        self._j1939 = codec.e2e_kind == "j1939"
         self._id_state = codec.id_state
-        self._counter = e2e.COUNTER_MASK  # the first frame carries 0
+        self._counter_mask = codec.counter_mask
+        self._counter = codec.counter_mask  # the first frame carries 0
         fixed_little, fixed_big = fixed_payload_bits(codec, {b.signal.name for b in roles})
         self._encoder = compile_encoder(
             [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
@@ -107,7 +109,7 @@ class FrameSender:
 
     @property
     def counter(self) -> int:
-        """Alive counter of the last frame sent (15 before the first)."""
+        """Alive counter of the last frame sent (its maximum, 15 in ours, before the first)."""
         return self._counter
 
     def payload(self, values: Mapping[str, float]) -> bytes:
@@ -116,10 +118,12 @@ class FrameSender:
             word: int = self._encode(values)
         except (TypeError, ValueError, OverflowError):
             word = self._encode(self._sanitised(values))
-        counter = self._counter = (self._counter + 1) & e2e.COUNTER_MASK
+        counter = self._counter = (self._counter + 1) & self._counter_mask
         if self._e2e:
             word |= counter << e2e.COUNTER_SHIFT
             word |= e2e.e2e_crc_of_word(self._id_state, word)
+        elif self._j1939:
+            word = self.codec.protect(word, counter)
         return word.to_bytes(self._length, "little")
 
     def frame(self, values: Mapping[str, float], timestamp_s: float = 0.0) -> can.Message:
@@ -142,7 +146,7 @@ class FrameSender:
         throws the frame away, and the next real frame carries the counter it would have
         carried anyway.
         """
-        counter = (self._counter + 1) & e2e.COUNTER_MASK
+        counter = (self._counter + 1) & self._counter_mask
         if advance:
             self._counter = counter
         return self._frame_with(counter, timestamp_s, values)
@@ -156,6 +160,8 @@ class FrameSender:
         if self._e2e:
             word |= counter << e2e.COUNTER_SHIFT
             word |= e2e.e2e_crc_of_word(self._id_state, word)
+        elif self._j1939:
+            word = self.codec.protect(word, counter)
         # Positional arguments of can.Message: timestamp, arbitration_id, is_extended_id,
         # is_remote_frame, is_error_frame, channel, dlc, data (check stays False).
         return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
@@ -197,6 +203,12 @@ class FrameReceiver:
         self.max_counter_jump = max_counter_jump
         self._length = codec.length
         self._check_e2e = check_e2e and codec.e2e
+        self._check_j1939 = check_e2e and codec.e2e_kind == "j1939"
+        # A counter to track: ours or J1939's (none: staleness and plausibility guard alone).
+        self._check_counter = self._check_e2e or self._check_j1939
+        self._counter_shift = codec.counter_shift
+        self._counter_mask = codec.counter_mask
+        self._checksum_shift = codec.checksum_shift
         self._id_state = codec.id_state
         self._last_counter = 0
         self._last_time_s: float | None = None
@@ -248,6 +260,17 @@ class FrameReceiver:
                 f"{self.codec.name}: CRC 0x{word & 0xFF:02X}, expected "
                 f"0x{e2e.e2e_crc_of_word(self._id_state, word):02X}",
             )
+        if self._check_j1939:
+            return self._verify_checksum(word)
+        return word
+
+    def _verify_checksum(self, word: int) -> int | Rejected:
+        shift = self._checksum_shift
+        found = (word >> shift) & 0xF
+        expected = e2e.j1939_checksum(self.codec.id_sum, word & ~(0xF << shift), self._length)
+        if found != expected:
+            return Rejected(RejectReason.BAD_CRC,
+                            f"{self.codec.name}: checksum {found}, expected {expected}")
         return word
 
     def _check(self, msg: can.Message, time_s: float) -> int | Rejected:
@@ -255,14 +278,14 @@ class FrameReceiver:
         word = self._verify(msg)
         if type(word) is not int:
             return word
-        if self._check_e2e:
-            counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
+        if self._check_counter:
+            counter = (word >> self._counter_shift) & self._counter_mask
             last_time_s = self._last_time_s
             previous = self._last_counter
             self._last_counter = counter
             self._last_time_s = time_s
             if last_time_s is not None and time_s - last_time_s <= self.timeout_s:
-                step = (counter - previous) & e2e.COUNTER_MASK
+                step = (counter - previous) & self._counter_mask
                 if step == 0:
                     return Rejected(
                         RejectReason.REPEATED_COUNTER,
@@ -308,7 +331,7 @@ class FrameReceiver:
             values = self._decode(word, big)
             if type(values) is int:
                 return self._out_of_range(values, word, big)
-            return Accepted(values, (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK)
+            return Accepted(values, (word >> self._counter_shift) & self._counter_mask)
         ordered = self._decode_tuple(word, big)
         if type(ordered) is int:
             return self._out_of_range(ordered, word, big)

@@ -33,7 +33,8 @@ class PortCounters:
     """What an input port saw since it was built; every field is a frame count.
 
     ``accepted`` per group; one counter per rejection kind; frames of our own output groups
-    (``own_output``); foreign frames by kind (error, remote, FD, 29-bit ID).
+    (``own_output``); foreign frames by kind (error, remote, FD, a 29-bit ID the contract does
+    not have).
     """
 
     accepted: dict[str, int] = field(default_factory=lambda: dict.fromkeys(GROUPS, 0))
@@ -91,15 +92,17 @@ class InputPort:
         # below (joystick, chamber, supply, position), so a frame costs no dict building.
         self._dispatch: dict[int, tuple[FrameReceiver, int, str]] = {}
         self._slot_of: dict[str, int] = {}
+        # Keyed by frame key (canio/ids.py): a standard frame's key is its ID.
+        self._matcher = contract.matcher
         for group in GROUPS:
-            codec = contract.message(group)
+            key = contract.key(group)
             if group in OUTPUT_GROUPS:
-                self._own_ids.add(codec.frame_id)
+                self._own_ids.add(key)
             else:
                 receiver = contract.receiver(group)
-                self._receivers[codec.frame_id] = receiver
+                self._receivers[key] = receiver
                 slot = self._slot_of[group] = len(self._slot_of)
-                self._dispatch[codec.frame_id] = (receiver, slot, group)
+                self._dispatch[key] = (receiver, slot, group)
         self._groups: tuple[str, ...] = tuple(self._slot_of)
         if len(self._groups) != 4:  # snapshot() and _assemble() know four input slots
             raise ContractError(f"input port: expected 4 input groups, got {self._groups}")
@@ -111,8 +114,7 @@ class InputPort:
         self._latest: list[tuple[float, ...] | None] = [None] * len(self._groups)
         self._time_s: list[float | None] = [None] * len(self._groups)
         self._rejected_since: list[bool] = [False] * len(self._groups)
-        self._receiver_of_slot = [self._receivers[contract.message(g).frame_id]
-                                  for g in self._groups]
+        self._receiver_of_slot = [self._receivers[contract.key(g)] for g in self._groups]
         position_roles = self._receiver_of_slot[self._position].roles
         self._position_index = position_roles.index("position")
         self._velocity_index = position_roles.index("velocity")
@@ -130,9 +132,14 @@ class InputPort:
             counters.fd_frame += 1
             return
         if msg.is_extended_id:
-            counters.extended_id += 1
-            return
-        arbitration_id = msg.arbitration_id
+            # 29-bit: exact ID or J1939 PGN (canio/ids.py); not the contract's -> counted.
+            key = self._matcher.key_of(msg.arbitration_id, True)
+            if key is None:
+                counters.extended_id += 1
+                return
+            arbitration_id = key
+        else:
+            arbitration_id = msg.arbitration_id
         entry = self._dispatch.get(arbitration_id)
         if entry is None:
             if arbitration_id in self._own_ids:

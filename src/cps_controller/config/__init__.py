@@ -44,6 +44,7 @@ from cps_controller.config.shell import (
     BusConfig,
     CanConfig,
     LoggingConfig,
+    MessageConfig,
     PlantConfig,
     RuntimeConfig,
 )
@@ -62,6 +63,7 @@ __all__ = [
     "FaultsConfig",
     "JoystickConfig",
     "LoggingConfig",
+    "MessageConfig",
     "Override",
     "PlantConfig",
     "RuntimeConfig",

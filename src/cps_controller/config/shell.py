@@ -51,18 +51,53 @@ DEFAULT_ROLES: dict[str, str] = {
 }
 
 
+E2EKind = Literal["auto", "none", "ours", "j1939"]
+
+
+class MessageConfig(_Model):
+    """One DBC message as the controller treats it (``[can.messages.<Name>]``, all optional).
+
+    ``e2e``: ``ours`` (CRC-8/SAE-J1850 in bits 0..7, 4-bit alive counter in bits 8..11),
+    ``j1939`` (a counter and a 4-bit checksum, J1939-71 style, signals named below), ``none``,
+    or ``auto`` (ours if the message carries our layout, else none; docs/can-mapping.md).
+    ``j1939``: match by PGN, priority bits ignored (default: the DBC's protocol).
+    ``source_address``: J1939 source address to accept (0..253; None: any).
+    ``timeout_ms``: staleness limit of the message (None: the group's configured timeout).
+    """
+
+    e2e: E2EKind = "auto"
+    crc_signal: str | None = Field(default=None, min_length=1)
+    counter_signal: str | None = Field(default=None, min_length=1)
+    checksum_signal: str | None = Field(default=None, min_length=1)
+    j1939: bool | None = None
+    source_address: int | None = Field(default=None, ge=0, le=253)
+    timeout_ms: float | None = Field(default=None, gt=0, le=60_000)
+
+    @model_validator(mode="after")
+    def _e2e_signals(self) -> MessageConfig:
+        if self.e2e == "j1939" and (self.counter_signal is None or self.checksum_signal is None):
+            raise ValueError("e2e = 'j1939' needs counter_signal and checksum_signal")
+        return self
+
+
 class CanConfig(_Model):
-    """The CAN contract: which DBC, and which message/signal plays which role."""
+    """The CAN contract: which DBC, and which message/signal plays which role.
+
+    ``messages`` sets E2E, J1939 matching and timeouts per message by DBC name; ``units`` names
+    the unit of a role's signal where the DBC gives none (or one this program does not know).
+    """
 
     dbc_file: Path = Field(
         default=Path("../dbc/cps.dbc"), description="relative to the config file"
     )
     roles: dict[str, str] = Field(default_factory=lambda: dict(DEFAULT_ROLES))
     status_period_ms: float = Field(default=10.0, gt=0, le=10_000)
+    messages: dict[str, MessageConfig] = Field(default_factory=dict)
+    units: dict[str, str] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _roles_complete(self) -> CanConfig:
-        unknown = sorted(set(self.roles) - set(DEFAULT_ROLES))
+        unknown = sorted((set(self.roles) | set(self.units)) - set(DEFAULT_ROLES))
         if unknown:
             raise ValueError(f"unknown roles {unknown}; known roles: {sorted(DEFAULT_ROLES)}")
         for role, target in self.roles.items():

@@ -13,8 +13,8 @@ Invariants:
   number within +-100.5 %, or the state is O / SAFE;
 - frames the controller produces (:meth:`InvariantChecker.check_frame`): ``CPS_Status`` at its
   period (consecutive status frames floor(P/T) or ceil(P/T) cycles apart, never more than
-  ceil(P/T) cycles without one), every output group's alive counter +1 mod 16 from frame to
-  frame, timestamps finite and non-decreasing;
+  ceil(P/T) cycles without one), every output group's alive counter (where its message has
+  one) +1 mod its range from frame to frame, timestamps finite and non-decreasing;
 - counters (:meth:`InvariantChecker.check_counters`): every named count is a non-negative int
   that never decreases.
 
@@ -52,15 +52,20 @@ MAX_EXAMPLES = 20
 DEFLECTION_VALID_PERCENT = 100.5
 _CROSSOVER = int(FaultFlag.CROSSOVER)
 _COUNTER_MASK = 0xF  # the contract's alive counter: the low nibble of byte 1
+_EXTENDED_FLAG = 1 << 29  # canio.ids.EXTENDED_FLAG (the cycle layer does not import canio)
 
 
 class InvariantChecker:
     """Counts violations and keeps the first few as examples (cycle, rule, details)."""
 
     def __init__(self, cfg: CpsConfig, output_ids: Mapping[int, str] | None = None,
-                 status_id: int | None = None) -> None:
-        """``output_ids`` maps the controller's output frame IDs to their group names and
-        ``status_id`` is CPS_Status's ID (both needed by :meth:`check_frame` only)."""
+                 status_id: int | None = None,
+                 counters: Mapping[int, tuple[int, int] | None] | None = None) -> None:
+        """``output_ids`` maps the controller's output frame keys (``canio.ids.frame_key``: the
+        ID, with the extended flag for a 29-bit ID) to their group names and ``status_id`` is
+        the status message's key (both needed by :meth:`check_frame` only). ``counters`` gives
+        each output key's alive counter as (shift in the little-endian payload, mask), None
+        for a message without one (no counter checked); default: ours (bits 8..11) on all."""
         self._i_max_ma = cfg.valves.max_current_ma
         self._joystick_timeout_s = cfg.timeouts.joystick_s
         period_ns = cfg.cycle.period_ns
@@ -80,6 +85,9 @@ class InvariantChecker:
         self._status_max_gap = max(1, -(-status_ns // period_ns))
         self._output_ids = dict(output_ids or {})
         self._status_id = status_id
+        self._counter_fields: dict[int, tuple[int, int] | None] = (
+            {key: (8, _COUNTER_MASK) for key in self._output_ids} if counters is None
+            else dict(counters))
         self._last_status_cycle: int | None = None
         self._status_missing_reported = False
         self._last_counter: dict[int, int] = {}
@@ -113,15 +121,18 @@ class InvariantChecker:
                           f"{self._last_timestamp_s} s")
         else:
             self._last_timestamp_s = timestamp_s
-        frame_id = msg.arbitration_id
+        frame_id = (msg.arbitration_id | _EXTENDED_FLAG) if msg.is_extended_id else (
+            msg.arbitration_id)
         group = self._output_ids.get(frame_id)
         if group is None:
             return
         data = msg.data
-        if len(data) >= 2:
-            counter = data[1] & _COUNTER_MASK
+        field = self._counter_fields.get(frame_id)
+        if field is not None and len(data) * 8 >= field[0] + field[1].bit_length():
+            shift, mask = field
+            counter = (int.from_bytes(data, "little") >> shift) & mask
             previous = self._last_counter.get(frame_id)
-            if previous is not None and counter != (previous + 1) & _COUNTER_MASK:
+            if previous is not None and counter != (previous + 1) & mask:
                 self._violate(cycle, "alive_counter",
                               f"{group}: alive counter {previous} -> {counter}")
             self._last_counter[frame_id] = counter

@@ -46,14 +46,21 @@ class CycleParts:
     output_port: OutputPort
 
     def output_ids(self) -> dict[int, str]:
-        """The controller's own output frames: frame ID -> group (``currents``, ``status``)."""
-        return {int(self.contract.message(group).frame_id): group
-                for group in ("currents", "status")}
+        """The controller's own output frames: frame key (the ID; a 29-bit one flagged,
+        ``canio.ids``) -> group (``currents``, ``status``)."""
+        return {self.contract.key(group): group for group in ("currents", "status")}
 
     def invariant_checker(self) -> InvariantChecker:
-        """A fresh safety-invariant checker for this configuration's outputs."""
-        return InvariantChecker(self.cfg, self.output_ids(),
-                                int(self.contract.message("status").frame_id))
+        """A fresh safety-invariant checker for this configuration's outputs (alive counters
+        checked only on messages that carry one)."""
+        counters: dict[int, tuple[int, int] | None] = {}
+        for group in ("currents", "status"):
+            codec = self.contract.message(group)
+            has_counter = codec.e2e or codec.e2e_kind == "j1939"
+            counters[self.contract.key(group)] = (
+                (codec.counter_shift, codec.counter_mask) if has_counter else None)
+        return InvariantChecker(self.cfg, self.output_ids(), self.contract.key("status"),
+                                counters)
 
 
 def characteristic_from_config(cfg: CpsConfig) -> ValveCharacteristicModel:

@@ -105,7 +105,10 @@ class PlantNode:
         self.load_at = load_at
         self.sensor_faults = tuple(sorted(sensor_faults, key=lambda e: e.t_s))
         self._currents_rx = contract.receiver("currents")
-        self._currents_id = contract.message("currents").frame_id
+        # The currents message by frame key (canio/ids.py): 11-bit, 29-bit or J1939 by PGN.
+        self._currents_key = contract.key("currents")
+        self._currents_extended = contract.message("currents").is_extended_id
+        self._matcher = contract.matcher
         self._chamber = contract.sender("chamber")
         self._supply = contract.sender("supply")
         self._position = contract.sender("position")
@@ -132,9 +135,11 @@ class PlantNode:
     # -- inputs ------------------------------------------------------------------------------
 
     def on_frame(self, msg: can.Message, time_s: float) -> None:
-        """Offer a frame seen on the bus at ``time_s``; only valid CPS_ValveCurrents count."""
-        if (msg.arbitration_id != self._currents_id or msg.is_extended_id
-                or msg.is_error_frame or msg.is_remote_frame or msg.is_fd):
+        """Offer a frame seen on the bus at ``time_s``; only valid valve-current frames count."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or (
+                msg.is_extended_id != self._currents_extended) or (
+                self._matcher.key_of(msg.arbitration_id, msg.is_extended_id)
+                != self._currents_key):
             self.counters.other_frames += 1
             return
         # Values come in the group's role order: (PA, AT, PB, BT), the drivers' order.

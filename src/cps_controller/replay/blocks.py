@@ -92,7 +92,7 @@ class CycleBlock:
 class SourceContext:
     """What a source needs from the replay: the grid, the contract and the input port.
 
-    ``ids`` maps the contract's 11-bit IDs to ``(group, message name)``; recorded currents are
+    ``ids`` maps the contract's frame keys to ``(group, message name)``; recorded currents are
     decoded only with ``compare``; ``port`` is the engine's input port (the per-frame source
     feeds it, the batch source loads it).
     """
@@ -126,11 +126,12 @@ class CycleSource(ABC):
 
 
 def frame_ids(contract: Contract) -> dict[int, tuple[str, str]]:
-    """The contract's 11-bit IDs -> ``(group, message name)``."""
+    """The contract's frame keys (``canio.ids``: an 11-bit ID as is, a 29-bit one flagged)
+    -> ``(group, message name)``."""
     ids: dict[int, tuple[str, str]] = {}
     for group in contract.groups:
         codec = contract.message(group)
-        ids[int(codec.frame_id)] = (str(group), str(codec.name))
+        ids[contract.key(group)] = (str(group), str(codec.name))
     return ids
 
 

@@ -180,7 +180,8 @@ class Comparator:
         max_diff = {v: self._max[i] for i, v in enumerate(VALVES)}
         rms = {v: (math.sqrt(self._sum_sq[i] / n) if n else 0.0) for i, v in enumerate(VALVES)}
         agreement = 100.0 * self._state_agree / self._n_status if self._n_status else None
-        if n == 0 and self._n_status == 0:
+        if n == 0:
+            # No current cycle compared: a gate that compared nothing must not pass.
             verdict = "nothing_to_compare"
         elif self._first_cycle is None and unmatched == 0:
             verdict = "identical"

@@ -20,6 +20,7 @@ from typing import Any, Final
 import can
 
 from cps_controller.canio.contract import OUTPUT_GROUPS
+from cps_controller.canio.ids import FrameMatcher
 from cps_controller.cycle.protocols import InputPortLike
 from cps_controller.replay.blocks import (
     ORIGIN_SEARCH_FRAMES,
@@ -105,7 +106,7 @@ class MessageSource(CycleSource):
             else:
                 code[frame_id] = _STATUS
         frames = iter(self._frames)
-        buffered, origin = _find_origin(frames, code, result)
+        buffered, origin = _find_origin(frames, code, result, context.contract.matcher)
         if origin is None:
             return
         result.origin_s = origin
@@ -114,15 +115,18 @@ class MessageSource(CycleSource):
 
 
 def _find_origin(frames: Iterator[can.Message], code: dict[int, int],
-                 result: OfflineResult) -> tuple[list[can.Message], float | None]:
+                 result: OfflineResult,
+                 matcher: FrameMatcher) -> tuple[list[can.Message], float | None]:
     """Buffer frames until the first recorded output frame (or the search limit)."""
     buffered: list[can.Message] = []
     for msg in frames:
         buffered.append(msg)
-        if (not msg.is_error_frame and not msg.is_remote_frame and not msg.is_fd
-                and not msg.is_extended_id
-                and code.get(msg.arbitration_id, _INPUT) in (_CURRENTS, _STATUS)):
-            return buffered, float(msg.timestamp)
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
+            pass
+        else:
+            key = matcher.key_of(msg.arbitration_id, msg.is_extended_id)
+            if key is not None and code.get(key, _INPUT) in (_CURRENTS, _STATUS):
+                return buffered, float(msg.timestamp)
         if len(buffered) >= ORIGIN_SEARCH_FRAMES:
             break
     if buffered:
@@ -218,6 +222,7 @@ class _Walk:
         period_s, max_gap_s = context.period_s, context.max_gap_s
         tolerance = TIMESTAMP_TOLERANCE_S
         code_of = self.code.get
+        key_of = context.contract.matcher.key_of
         names = context.ids
         kinds, contract_frames = result.frames_by_kind, result.contract_frames
         rejections = result.rejections
@@ -253,9 +258,15 @@ class _Walk:
                         yield self._block(None, None, None, n_read, first_frame_s, last_frame_s)
                 if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
                     kinds[frame_kind(msg)] += 1
-                    continue
-                kinds["standard"] += 1
-                frame_id = msg.arbitration_id
+                    # A 29-bit frame of the contract (exact or J1939 by PGN) goes on.
+                    key = (key_of(msg.arbitration_id, True) if not (
+                        msg.is_error_frame or msg.is_remote_frame or msg.is_fd) else None)
+                    if key is None:
+                        continue
+                    frame_id = key
+                else:
+                    kinds["standard"] += 1
+                    frame_id = msg.arbitration_id
                 code = code_of(frame_id)
                 if code is None:
                     rejections["unknown_id"] += 1

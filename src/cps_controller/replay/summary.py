@@ -90,7 +90,9 @@ def compact_text(summary: dict[str, Any]) -> str:
         maxes = ", ".join(f"{k} {v:.1f}" for k, v in compare["max_current_diff_ma"].items())
         agreement = compare["state_agreement_percent"]
         lines.append(
-            f"  compare: {compare['verdict']}; first divergence "
+            f"  compare: {compare['verdict']}; {compare['current_cycles_compared']} current "
+            f"cycles and {compare['status_cycles_compared']} status frames compared; "
+            f"first divergence "
             f"{_time_text(compare['first_divergence_s'])}; max |dI| mA: {maxes}; states agree "
             f"{'n/a' if agreement is None else f'{agreement:.2f} %'}; fault differences in "
             f"{compare['fault_cycles_differing']} status frames")

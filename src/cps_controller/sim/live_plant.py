@@ -56,8 +56,7 @@ class LivePlant:
         self.sample_every = max(1, sample_every)
         self.period_s = machine.node.period_s
         self._status_rx = contract.receiver("status")
-        self._status_id = contract.message("status").frame_id
-        self._currents_id = contract.message("currents").frame_id
+        self._contract = contract  # group_of: 11-bit, 29-bit and J1939 IDs alike
         self.started_at_s: float | None = None  # executor time when scenario time began
         self.plant_time_s = 0.0
         self.stop_reason: str | None = None
@@ -93,7 +92,7 @@ class LivePlant:
             log.error("plant_bus_error", operation="recv", error=repr(err))
         if self.started_at_s is None:
             if self.wait and not any(
-                    m.arbitration_id in (self._currents_id, self._status_id) for m in frames):
+                    self._group(m) in ("currents", "status") for m in frames):
                 self._pre_roll(tick)
                 return
             self.started_at_s = tick.time_s
@@ -174,16 +173,20 @@ class LivePlant:
         while index < len(frames) and arrivals_s[index] <= until_s + FEED_EPS_S:
             msg, arrival_s = frames[index], arrivals_s[index]
             node.on_frame(msg, arrival_s)
-            if msg.arbitration_id == self._currents_id:
+            group = self._group(msg)
+            if group == "currents":
                 # The time the drivers got it (their time-out counts from there), not the
                 # wall time of this drain: after a plant stall the two differ by the stall.
                 self.last_currents_at_s = arrival_s
                 self.last_command_ma = node.currents_at(arrival_s)
                 self.last_command_position_m = self.machine.plant.position_m
-            elif msg.arbitration_id == self._status_id:
+            elif group == "status":
                 self._on_status(msg, arrival_s)
             index += 1
         return index
+
+    def _group(self, msg: can.Message) -> str | None:
+        return self._contract.group_of(msg.arbitration_id, msg.is_extended_id)
 
     def _pre_roll(self, tick: Tick) -> None:
         """While waiting: the sensors at scenario time 0 and a neutral, enabled joystick.

@@ -96,8 +96,10 @@ def run_replay(args: argparse.Namespace) -> int:
     if args.compare:
         assert result.compare is not None
         if result.compare.verdict == "nothing_to_compare":
-            print(f"cps-controller replay: error: {args.log}: --compare: the log holds no "
-                  "recorded controller outputs of this contract", file=sys.stderr)
+            print(f"cps-controller replay: error: {args.log}: --compare: compared 0 current "
+                  f"cycles: the log holds no recorded controller outputs (valve-current frames "
+                  f"of {parts.contract.message('currents').name}) to compare with",
+                  file=sys.stderr)
             return EXIT_BAD_INPUT
         status = EXIT_OK if result.compare.identical else EXIT_DIFFERENT
     if result.invariant_violations:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import can
 
 from cps_controller.canio import e2e
+from cps_controller.canio.codec import MessageCodec
 from cps_controller.canio.contract import Contract
 from cps_controller.canio.frame import Frame
 from cps_controller.sim.injection.spec import DROP, E2E, SEND_ERROR, FaultSpec
@@ -45,12 +46,8 @@ class BusFaults:
     """The bus-side faults of one run over the contract's message IDs."""
 
     def __init__(self, contract: Contract, specs: Sequence[FaultSpec]) -> None:
-        self._group_of: dict[int, str] = {}
-        self._id_state: dict[str, int] = {}
-        for group in contract.groups:
-            codec = contract.message(group)
-            self._group_of[int(codec.frame_id)] = group
-            self._id_state[group] = int(codec.id_state)
+        self._contract = contract
+        self._codec: dict[str, MessageCodec] = {g: contract.message(g) for g in contract.groups}
         # Faults wait in ``_pending`` (by start) until :meth:`advance` makes them live, and
         # leave when over: the per-frame work is proportional to the faults acting now.
         self._pending = sorted((s for s in specs if s.family in (DROP, E2E, SEND_ERROR)),
@@ -77,10 +74,8 @@ class BusFaults:
                                                else s.end_s > time_s - _EPS_S)]
 
     def group_of(self, msg: can.Message) -> str | None:
-        """The contract group of a standard frame, None for anything else."""
-        if msg.is_extended_id:
-            return None
-        return self._group_of.get(msg.arbitration_id)
+        """The contract group of a frame (29-bit and J1939 too), None for anything else."""
+        return self._contract.group_of(msg.arbitration_id, msg.is_extended_id)
 
     def send_fails(self, group: str, time_s: float) -> bool:
         """True if the controller's send of a ``group`` frame at ``time_s`` fails."""
@@ -103,7 +98,8 @@ class BusFaults:
                 return None
         word = int.from_bytes(msg.data, "little")
         original = word
-        counter = (word >> e2e.COUNTER_SHIFT) & e2e.COUNTER_MASK
+        codec = self._codec[group]
+        counter = (word >> codec.counter_shift) & codec.counter_mask
         for spec in self._e2e:
             if spec.target != group:
                 continue
@@ -114,7 +110,7 @@ class BusFaults:
             elif not spec.active(time_s):
                 continue
             if spec.mode == "skip":
-                counter = (counter + int(spec.value)) & e2e.COUNTER_MASK
+                counter = (counter + int(spec.value)) & codec.counter_mask
                 word = self._protect(group, word, counter)
             elif spec.mode == "repeat":
                 counter = self._last_counter.get(group, counter)
@@ -126,11 +122,14 @@ class BusFaults:
             return msg
         _bump(self.counters.corrupted, group)
         return Frame(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
-                     is_extended_id=False, dlc=msg.dlc, data=word.to_bytes(len(msg.data),
-                                                                          "little"),
-                     check=False)
+                     is_extended_id=msg.is_extended_id, dlc=msg.dlc,
+                     data=word.to_bytes(len(msg.data), "little"), check=False)
 
     def _protect(self, group: str, word: int, counter: int) -> int:
+        codec = self._codec[group]
+        if codec.e2e_kind == "j1939":
+            cleared = ~(codec.counter_mask << codec.counter_shift) & ~(0xF << codec.checksum_shift)
+            return codec.protect(word & cleared, counter)
         word = (word & ~(e2e.COUNTER_MASK << e2e.COUNTER_SHIFT) & ~0xFF) | (
             counter << e2e.COUNTER_SHIFT)
-        return word | e2e.e2e_crc_of_word(self._id_state[group], word)
+        return word | e2e.e2e_crc_of_word(codec.id_state, word)
