@@ -119,15 +119,16 @@ class Bench:
         return self.start("hub", ["hub", "--host", "127.0.0.1", "--port", str(self.port)],
                           "hub_listening")
 
-    def plant(self, report: Path, *extra: str) -> Proc:
+    def plant(self, report: Path, *extra: str, config: str | None = None) -> Proc:
         sets = [a for s in BENCH_SET for a in ("--set", s)]
+        configured = [] if config is None else ["--config", config]
         return self.start("plant", ["plant", "--scenario", SCENARIO, "--interface", "remote",
                                     "--channel", self.url, "--rt", "--report", str(report),
-                                    *sets, *extra], "plant_ready")
+                                    *configured, *sets, *extra], "plant_ready")
 
-    def controller(self) -> Proc:
+    def controller(self, config: str = "config/paper_simulation.toml") -> Proc:
         sets = [a for s in BENCH_SET for a in ("--set", s)]
-        return self.start("controller", ["run", "--config", "config/paper_simulation.toml",
+        return self.start("controller", ["run", "--config", config,
                                          "--interface", "remote", "--channel", self.url,
                                          "--set", "runtime.stats_interval_s=1", *sets],
                           "loop_started")
@@ -154,11 +155,12 @@ def wait_exit(proc: Proc, timeout_s: float) -> int:
                              f"{proc.log_path.read_text()[-3000:]}") from err
 
 
-def lockstep_states() -> list[str]:
+def lockstep_states(config: str | None = None) -> list[str]:
     from cps_controller.sim.lockstep import run_lockstep
     from cps_controller.sim.runs import load_run
 
-    scenario, cfg = load_run(SCENARIO, BENCH_SET)
+    scenario, cfg = load_run(SCENARIO, BENCH_SET,
+                             None if config is None else REPO / config)
     states: list[str] = run_lockstep(scenario, cfg, record_frames=False).summary[
         "states_sequence"]
     return states
@@ -235,6 +237,29 @@ def test_a_live_run_across_processes_matches_the_lockstep_run(
     assert 0.5 * expected_count <= len(window) <= 1.1 * expected_count
     gaps = sorted(b - a for a, b in itertools.pairwise(window))
     assert 0.007 <= gaps[len(gaps) // 2] <= 0.013
+
+
+J1939_EXAMPLE = "config/examples/j1939_excavator.toml"
+
+
+def test_the_j1939_example_runs_across_processes_as_in_lockstep(
+        bench: Bench, tmp_path: Path) -> None:
+    """The J1939-style machine (29-bit IDs, J1939 checksums, kPa) on the bench: the plant's
+    drivers accept the 29-bit currents, the state sequence is lockstep's, no E2E error."""
+    report_path = tmp_path / "plant.json"
+    bench.hub()
+    plant = bench.plant(report_path, config=J1939_EXAMPLE)
+    controller = bench.controller(J1939_EXAMPLE)
+    assert wait_exit(plant, 60) == 0
+    controller.popen.send_signal(signal.SIGTERM)
+    assert wait_exit(controller, 15) == 0
+    report = json.loads(report_path.read_text())
+    assert dedup([state for _, state in report["states"]]) == lockstep_states(J1939_EXAMPLE)
+    assert report["node_counters"]["currents_accepted"] > 1000
+    assert report["node_counters"]["currents_rejected"] == 0
+    stopped = next(e for e in controller.events() if e["event"] == "loop_stopped")
+    for counter in ("bad_crc", "repeated_counter", "counter_jump", "extended_id"):
+        assert stopped[f"input_{counter}"] == 0, counter
 
 
 def test_sigkill_of_the_controller_mid_motion_closes_the_valves_and_the_load_holds(

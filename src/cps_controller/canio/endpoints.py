@@ -261,13 +261,15 @@ class FrameReceiver:
                 f"0x{e2e.e2e_crc_of_word(self._id_state, word):02X}",
             )
         if self._check_j1939:
-            return self._verify_checksum(word)
+            return self._verify_checksum(word, msg.arbitration_id)
         return word
 
-    def _verify_checksum(self, word: int) -> int | Rejected:
+    def _verify_checksum(self, word: int, arbitration_id: int) -> int | Rejected:
+        # Over the ID as received: a J1939 message may come from any source address.
         shift = self._checksum_shift
         found = (word >> shift) & 0xF
-        expected = e2e.j1939_checksum(self.codec.id_sum, word & ~(0xF << shift), self._length)
+        id_sum = sum((arbitration_id & 0xFFFFFFFF).to_bytes(4, "little"))
+        expected = e2e.j1939_checksum(id_sum, word & ~(0xF << shift), self._length)
         if found != expected:
             return Rejected(RejectReason.BAD_CRC,
                             f"{self.codec.name}: checksum {found}, expected {expected}")

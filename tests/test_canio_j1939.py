@@ -1,0 +1,254 @@
+"""A machine's own DBC by configuration: 29-bit IDs, J1939 PGN matching, E2E per message, units
+from the DBC (the J1939-style example: dbc/examples/j1939_excavator.dbc)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import pytest
+
+from cps_controller.canio import e2e
+from cps_controller.canio.contract import Contract
+from cps_controller.canio.endpoints import Rejected, RejectReason
+from cps_controller.canio.ids import EXTENDED_FLAG, FrameMatcher, J1939Match, j1939_pgn
+from cps_controller.canio.port import InputPort
+from cps_controller.config import CpsConfig, load_config
+from cps_controller.cycle.invariants import InvariantChecker
+from cps_controller.errors import ContractError
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "config" / "examples" / "j1939_excavator.toml"
+EXAMPLE_DBC = ROOT / "dbc" / "examples" / "j1939_excavator.dbc"
+CHAMBER = {"pressure_a": 120.0, "pressure_b": 35.5, "status_a": 0, "status_b": 0}
+
+
+@pytest.fixture(scope="module")
+def example_cfg() -> CpsConfig:
+    return load_config(EXAMPLE)
+
+
+@pytest.fixture(scope="module")
+def example(example_cfg: CpsConfig) -> Contract:
+    return Contract.from_config(example_cfg)
+
+
+def _with_id(msg: can.Message, arbitration_id: int) -> can.Message:
+    return can.Message(timestamp=msg.timestamp, arbitration_id=arbitration_id,
+                       is_extended_id=True, dlc=msg.dlc, data=msg.data)
+
+
+def test_the_example_contract_is_29_bit_and_protected_per_message(example: Contract) -> None:
+    """Every message of the example is 29-bit; E2E is what [can.messages] says per message."""
+    kinds = {group: example.message(group).e2e_kind for group in example.groups}
+    assert kinds == {"joystick": "none", "chamber": "j1939", "supply": "none",
+                     "currents": "j1939", "status": "none", "position": "none"}
+    assert all(example.message(g).is_extended_id for g in example.groups)
+    assert example.key("chamber") == 0x0CFF1052 | EXTENDED_FLAG
+
+
+def test_a_29_bit_joystick_frame_is_accepted_by_the_port(example: Contract) -> None:
+    """A joystick at 0x18FDD621 drives the deflection (the issue's 2000 discarded frames)."""
+    port = InputPort(example)
+    frame = example.sender("joystick").frame({"deflection": 40.0, "enable": 1}, 1.0)
+    assert frame.is_extended_id and frame.arbitration_id == 0x18FDD621
+    port.feed(frame, 1.0)
+    inputs = port.snapshot(0, 1.001)
+    assert inputs.deflection_percent == pytest.approx(40.0) and inputs.enable is True
+    assert port.counters.accepted["joystick"] == 1 and port.counters.extended_id == 0
+
+
+def test_j1939_matching_ignores_the_priority_bits(example: Contract) -> None:
+    """The same PGN and source address at priority 3 instead of 6 is the same message."""
+    port = InputPort(example)
+    frame = example.sender("joystick").frame({"deflection": -25.0, "enable": 1}, 1.0)
+    port.feed(_with_id(frame, 0x0CFDD621), 1.0)
+    assert port.counters.accepted["joystick"] == 1
+    assert port.snapshot(0, 1.0).deflection_percent == pytest.approx(-25.0)
+
+
+def test_a_configured_source_address_rejects_other_senders(example: Contract) -> None:
+    """The lever is accepted from source address 0x21 only: 0x22 is a foreign frame."""
+    port = InputPort(example)
+    frame = example.sender("joystick").frame({"deflection": 40.0, "enable": 1}, 1.0)
+    port.feed(_with_id(frame, 0x18FDD622), 1.0)
+    assert port.counters.accepted["joystick"] == 0 and port.counters.extended_id == 1
+
+
+def test_any_source_address_is_accepted_where_none_is_configured(example: Contract) -> None:
+    """The chamber pressures match their PGN from whichever source address sends them."""
+    port = InputPort(example)
+    codec = example.message("chamber")
+    frame = example.sender("chamber").frame(CHAMBER, 1.0)
+    moved = 0x0CFF1077
+    # The J1939 checksum covers the ID: re-protect for the other source address.
+    word = int.from_bytes(frame.data, "little") & ~(0xF << codec.checksum_shift)
+    word |= e2e.j1939_checksum(sum(moved.to_bytes(4, "little")), word, 8) << codec.checksum_shift
+    port.feed(can.Message(arbitration_id=moved, is_extended_id=True, dlc=8,
+                          data=word.to_bytes(8, "little")), 1.0)
+    assert port.counters.accepted["chamber"] == 1
+
+
+def test_a_standard_frame_with_the_same_number_is_not_the_29_bit_message() -> None:
+    """0x100 (11-bit) and 0x00000100 (29-bit) are different frames."""
+    matcher = FrameMatcher({0x100, 0x200 | EXTENDED_FLAG}, [])
+    assert matcher.key_of(0x100, False) == 0x100
+    assert matcher.key_of(0x100, True) is None
+    assert matcher.key_of(0x200, True) == 0x200 | EXTENDED_FLAG
+    assert matcher.key_of(0x200, False) is None
+
+
+def test_pdu1_pgn_leaves_out_the_destination_address() -> None:
+    """PGN of a PDU1 ID (PF < 240) has no destination; PDU2 keeps its group extension."""
+    assert j1939_pgn(0x18EF2180) == 0xEF00
+    assert j1939_pgn(0x18FDD621) == 0xFDD6
+    match = FrameMatcher(set(), [J1939Match(7, 0x18FDD621 & 0x03FFFF00, None)])
+    assert match.key_of(0x1CFDD6FE, True) == 7
+
+
+def test_a_wrong_j1939_checksum_is_rejected(example: Contract) -> None:
+    """A chamber frame whose checksum nibble is off is a bad CRC, not a reading."""
+    receiver = example.receiver("chamber")
+    frame = example.sender("chamber").frame(CHAMBER, 1.0)
+    data = bytearray(frame.data)
+    data[7] ^= 0x10  # the checksum nibble (bits 60..63)
+    result = receiver.accept(can.Message(arbitration_id=frame.arbitration_id,
+                                         is_extended_id=True, dlc=8, data=bytes(data)), 1.0)
+    assert isinstance(result, Rejected) and result.reason is RejectReason.BAD_CRC
+
+
+def test_a_repeated_j1939_counter_is_rejected(example: Contract) -> None:
+    """The J1939 message counter is tracked like ours: the same frame twice is a repeat."""
+    receiver = example.receiver("chamber")
+    frame = example.sender("chamber").frame(CHAMBER, 1.0)
+    assert not isinstance(receiver.accept(frame, 1.0), Rejected)
+    result = receiver.accept(frame, 1.0015)
+    assert isinstance(result, Rejected) and result.reason is RejectReason.REPEATED_COUNTER
+
+
+def test_without_e2e_the_same_frame_twice_is_accepted(example: Contract) -> None:
+    """A message configured e2e = "none" has no counter to check: staleness guards alone."""
+    receiver = example.receiver("joystick")
+    frame = example.sender("joystick").frame({"deflection": 10.0, "enable": 1}, 1.0)
+    assert not isinstance(receiver.accept(frame, 1.0), Rejected)
+    assert not isinstance(receiver.accept(frame, 1.01), Rejected)
+
+
+def test_kpa_and_per_mille_arrive_in_the_controller_units(example: Contract) -> None:
+    """Pressure A (kPa) and the lever (per mille) read as bar and % through the port."""
+    binding = example.binding("pressure_a")
+    assert binding.signal.unit == "bar" and binding.signal.scale == pytest.approx(0.05)
+    port = InputPort(example)
+    port.feed(example.sender("chamber").frame(CHAMBER, 1.0), 1.0)
+    inputs = port.snapshot(0, 1.0)
+    assert inputs.pressure_a_pa == pytest.approx(120.0e5)
+    assert inputs.pressure_b_pa == pytest.approx(35.5e5)
+    raw = int.from_bytes(example.sender("chamber").frame(CHAMBER, 1.0).data[0:2], "little")
+    assert raw * 5.0 == pytest.approx(12000.0)  # on the wire: 12000 kPa
+
+
+def test_force_in_newton_and_position_in_metres_convert(example: Contract) -> None:
+    """The status force signal is in N and the stroke in m: both convert at the codec."""
+    assert example.binding("load_force").signal.unit == "kN"
+    assert example.binding("position").signal.high == pytest.approx(3000.0)
+    frame = example.sender("status").frame({"load_force": 12.5}, 0.0)
+    raw = int.from_bytes(frame.data[3:5], "little", signed=True)
+    assert raw * 50.0 == pytest.approx(12500.0)
+
+
+def _example_with(example_cfg: CpsConfig, text: str, tmp_path: Path) -> Path:
+    dbc = EXAMPLE_DBC.read_bytes().decode("cp1252").replace(
+        '"kPa" BoomECU', f'"{text}" BoomECU')
+    path = tmp_path / "machine.dbc"
+    path.write_bytes(dbc.encode("cp1252"))
+    return path
+
+
+def test_an_unknown_unit_is_refused_naming_role_signal_and_unit(
+        example_cfg: CpsConfig, tmp_path: Path) -> None:
+    """A pressure in "furlongs" is not guessed: ContractError naming all three."""
+    dbc = _example_with(example_cfg, "furlongs", tmp_path)
+    roles = dict(example_cfg.can.roles)
+    with pytest.raises(ContractError, match=r"pressure_a.*CylPressA.*'furlongs'"):
+        Contract.from_dbc_path(dbc, roles, messages=example_cfg.can.messages)
+
+
+def test_a_missing_unit_is_refused_unless_the_config_names_it(
+        example_cfg: CpsConfig, tmp_path: Path) -> None:
+    """No unit string: refused; with [can.units] pressure_a = "kPa" the reading converts."""
+    dbc = _example_with(example_cfg, "", tmp_path)
+    roles = dict(example_cfg.can.roles)
+    with pytest.raises(ContractError, match=r"\[can.units\] pressure_a"):
+        Contract.from_dbc_path(dbc, roles, messages=example_cfg.can.messages)
+    named = Contract.from_dbc_path(dbc, roles, messages=example_cfg.can.messages,
+                                   units={"pressure_a": "kPa"})
+    assert named.binding("pressure_a").signal.scale == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(("unit", "bar"), [("mbar", 1e-3), ("MPa", 10.0), ("psi", 0.0689476)])
+def test_every_pressure_unit_converts_to_bar(
+        example_cfg: CpsConfig, tmp_path: Path, unit: str, bar: float) -> None:
+    """mbar, MPa and psi scale into bar (the factors of units.SIGNAL_UNITS)."""
+    dbc = _example_with(example_cfg, unit, tmp_path)
+    contract = Contract.from_dbc_path(dbc, dict(example_cfg.can.roles),
+                                      messages=example_cfg.can.messages)
+    assert contract.binding("pressure_a").signal.scale == pytest.approx(5.0 * bar, rel=1e-6)
+
+
+def test_a_non_finite_scale_fails_naming_the_signal(tmp_path: Path,
+                                                   example_cfg: CpsConfig) -> None:
+    """A scale of 1e999 (inf) is a ContractError naming the signal, never a traceback."""
+    dbc = EXAMPLE_DBC.read_bytes().decode("cp1252").replace(
+        "CylPressA : 0|16@1+ (5,0)", "CylPressA : 0|16@1+ (1e999,0)")
+    path = tmp_path / "inf.dbc"
+    path.write_bytes(dbc.encode("cp1252"))
+    with pytest.raises(ContractError, match=r"CylPressA"):
+        Contract.from_dbc_path(path, dict(example_cfg.can.roles),
+                               messages=example_cfg.can.messages)
+
+
+def test_a_data_signal_named_like_a_counter_is_not_taken_for_e2e(tmp_path: Path) -> None:
+    """auto never takes a role's own signal for an E2E counter (``...PressCounter``)."""
+    dbc = (ROOT / "dbc" / "cps.dbc").read_text(encoding="utf-8").replace(
+        "PressureA", "PressCounter")
+    path = tmp_path / "named.dbc"
+    path.write_text(dbc, encoding="utf-8")
+    contract = Contract.from_dbc_path(
+        path, {"pressure_a": "CPS_ChamberPressures.PressCounter"})
+    assert contract.message("chamber").counter_signal == "AliveCounter"
+    assert contract.binding("pressure_a").signal.name == "PressCounter"
+
+
+def test_invariants_check_a_counter_only_where_the_message_has_one(
+        example_cfg: CpsConfig, example: Contract) -> None:
+    """Status frames without E2E never raise alive-counter violations; the currents' do."""
+    currents_key, status_key = example.key("currents"), example.key("status")
+    codec = example.message("currents")
+    checker = InvariantChecker(
+        example_cfg, {currents_key: "currents", status_key: "status"}, status_key,
+        {currents_key: (codec.counter_shift, codec.counter_mask), status_key: None})
+    status = example.sender("status").frame({"state": 0}, 0.0)
+    for cycle in range(3):
+        checker.check_frame(cycle, status)  # same payload: no counter, no violation
+    assert checker.by_rule.get("alive_counter", 0) == 0
+    sender = example.sender("currents")
+    checker.check_frame(3, sender.frame({}, 0.0))
+    sender.frame({}, 0.0)  # one frame lost: the counter jumps by two
+    checker.check_frame(4, sender.frame({}, 0.0))
+    assert checker.by_rule.get("alive_counter", 0) == 1
+
+
+def test_an_unmapped_required_role_names_the_role_not_our_default_message(
+        example_cfg: CpsConfig) -> None:
+    """A role left out of [can.roles] is reported as missing, not as CPS_... not found."""
+    roles = {k: v for k, v in example_cfg.can.roles.items() if k != "pressure_b"}
+    with pytest.raises(ContractError, match=r"required role 'pressure_b' is not mapped"):
+        Contract.from_dbc_path(EXAMPLE_DBC, roles, messages=example_cfg.can.messages)
+
+
+def test_the_j1939_checksum_follows_the_tsc1_rule() -> None:
+    """Sum of the payload bytes and the ID bytes, folded to 4 bits: a hand-worked frame."""
+    # ID 0x0C000003: bytes 03 00 00 0C (sum 15); payload 01..07 and a counter of 5 in byte 8.
+    word = int.from_bytes(bytes([1, 2, 3, 4, 5, 6, 7, 5]), "little")
+    total = 15 + 1 + 2 + 3 + 4 + 5 + 6 + 7 + 5  # 48 = 0x30
+    assert e2e.j1939_checksum(15, word, 8) == ((total >> 4) + total) & 0xF == 3
