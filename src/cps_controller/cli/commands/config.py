@@ -59,10 +59,27 @@ def derived_values(cfg: CpsConfig) -> dict[str, Any]:
     }
 
 
+def check_mapping(cfg: CpsConfig) -> list[str]:
+    """Load the DBC, resolve the roles (ContractError: exit 2) and list the mapping's
+    problems (:mod:`cps_controller.canio.mapping_check`)."""
+    from cps_controller.canio.contract import Contract
+    from cps_controller.canio.mapping_check import mapping_problems
+
+    return mapping_problems(Contract.from_config(cfg), cfg)
+
+
 def run_check(args: argparse.Namespace) -> int:
+    import sys
+
     from cps_controller.config import load_config
 
     cfg = load_config(args.file, args.overrides)
+    problems = check_mapping(cfg)
+    if problems:
+        for problem in problems:
+            print(f"cps-controller config check: error: {args.file}: [can] {cfg.dbc_path.name}: "
+                  f"{problem}", file=sys.stderr)
+        return 2
     resolved = cfg.model_dump(mode="json")
     derived = derived_values(cfg)
     if args.json:
