@@ -75,6 +75,7 @@ def run_busload(args: argparse.Namespace) -> int:
 
 def run_check(args: argparse.Namespace) -> int:
     from cps_controller.canio.contract import Contract, default_dbc_path
+    from cps_controller.canio.ids import describe_key
     from cps_controller.config import load_config
 
     if args.config is not None:
@@ -89,10 +90,11 @@ def run_check(args: argparse.Namespace) -> int:
         target = f"{binding.message}.{sig.name}"
         span = f"[{sig.low:g}, {sig.high:g}]"
         print(f"{binding.role:<12} {binding.group:<9} {target:<34} {sig.unit:<6} {span:<20} "
-              f"{'yes' if codec.e2e else 'no'}")
+              f"{codec.e2e_kind}")
     for group in contract.groups:
         codec = contract.message(group)
         period = "event" if codec.cycle_time_s is None else f"{codec.cycle_time_s * 1e3:g} ms"
-        print(f"group {group:<9} {codec.name} id 0x{codec.frame_id:X} period {period} "
-              f"timeout {contract.timeouts_s[group] * 1e3:g} ms")
+        print(f"group {group:<9} {codec.name} id {describe_key(contract.key(group))} "
+              f"period {period} timeout {contract.timeouts_s[group] * 1e3:g} ms "
+              f"e2e {codec.e2e_kind}")
     return 0
