@@ -126,8 +126,9 @@ class Bench:
                                     "--channel", self.url, "--rt", "--report", str(report),
                                     *configured, *sets, *extra], "plant_ready")
 
-    def controller(self, config: str = "config/paper_simulation.toml") -> Proc:
-        sets = [a for s in BENCH_SET for a in ("--set", s)]
+    def controller(self, config: str = "config/paper_simulation.toml",
+                   extra_sets: tuple[str, ...] = ()) -> Proc:
+        sets = [a for s in (*BENCH_SET, *extra_sets) for a in ("--set", s)]
         return self.start("controller", ["run", "--config", config,
                                          "--interface", "remote", "--channel", self.url,
                                          "--set", "runtime.stats_interval_s=1", *sets],
@@ -240,6 +241,8 @@ def test_a_live_run_across_processes_matches_the_lockstep_run(
 
 
 J1939_EXAMPLE = "config/examples/j1939_excavator.toml"
+# The example's B pressure message has its own 15 ms limit: raised like BENCH_SET's timeouts.
+J1939_BENCH_SET = ("can.messages.HYD_CylPressB.timeout_ms=1000",)
 
 
 def test_the_j1939_example_runs_across_processes_as_in_lockstep(
@@ -249,7 +252,7 @@ def test_the_j1939_example_runs_across_processes_as_in_lockstep(
     report_path = tmp_path / "plant.json"
     bench.hub()
     plant = bench.plant(report_path, config=J1939_EXAMPLE)
-    controller = bench.controller(J1939_EXAMPLE)
+    controller = bench.controller(J1939_EXAMPLE, J1939_BENCH_SET)
     assert wait_exit(plant, 60) == 0
     controller.popen.send_signal(signal.SIGTERM)
     assert wait_exit(controller, 15) == 0

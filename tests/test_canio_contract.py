@@ -208,11 +208,19 @@ def test_a_role_naming_a_missing_signal_fails_listing_the_message_signals(
     assert "'velocity'" in text and "'Velocity'" in text and "Speed" in text
 
 
-def test_roles_of_one_group_split_over_two_messages_fail(tmp_path: Path) -> None:
-    """Putting pressure_b in another message than pressure_a is a ContractError for the group."""
+def test_one_message_serving_two_groups_fails(tmp_path: Path) -> None:
+    """pressure_b in the supply group's message: a message serves one group, refused."""
     dbc = write_customer_dbc(tmp_path)
     roles = {**CUSTOMER_ROLES, "pressure_b": "Hyd_Supply.P_Pump"}
-    with pytest.raises(ContractError, match="group 'chamber' must live in one message"):
+    with pytest.raises(ContractError, match="groups 'chamber' and 'supply' both map to message"):
+        Contract.from_dbc_path(dbc, roles)
+
+
+def test_joystick_roles_split_over_two_messages_fail(tmp_path: Path) -> None:
+    """Only chamber and supply may be split: the joystick's roles live in one message."""
+    dbc = write_customer_dbc(tmp_path)
+    roles = {**CUSTOMER_ROLES, "enable": "Rig_Pos.Speed"}
+    with pytest.raises(ContractError, match="group 'joystick' must live in one message"):
         Contract.from_dbc_path(dbc, roles)
 
 

@@ -3,6 +3,7 @@ from the DBC (the J1939-style example: dbc/examples/j1939_excavator.dbc)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import can
@@ -14,13 +15,14 @@ from cps_controller.canio.endpoints import Rejected, RejectReason
 from cps_controller.canio.ids import EXTENDED_FLAG, FrameMatcher, J1939Match, j1939_pgn
 from cps_controller.canio.port import InputPort
 from cps_controller.config import CpsConfig, load_config
+from cps_controller.core.types import SensorStatus
 from cps_controller.cycle.invariants import InvariantChecker
 from cps_controller.errors import ContractError
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "config" / "examples" / "j1939_excavator.toml"
 EXAMPLE_DBC = ROOT / "dbc" / "examples" / "j1939_excavator.dbc"
-CHAMBER = {"pressure_a": 120.0, "pressure_b": 35.5, "status_a": 0, "status_b": 0}
+CHAMBER = {"pressure_a": 120.0, "pressure_b": 35.5, "status_a": 0}
 
 
 @pytest.fixture(scope="module")
@@ -40,11 +42,13 @@ def _with_id(msg: can.Message, arbitration_id: int) -> can.Message:
 
 def test_the_example_contract_is_29_bit_and_protected_per_message(example: Contract) -> None:
     """Every message of the example is 29-bit; E2E is what [can.messages] says per message."""
-    kinds = {group: example.message(group).e2e_kind for group in example.groups}
-    assert kinds == {"joystick": "none", "chamber": "j1939", "supply": "none",
-                     "currents": "j1939", "status": "none", "position": "none"}
-    assert all(example.message(g).is_extended_id for g in example.groups)
-    assert example.key("chamber") == 0x0CFF1052 | EXTENDED_FLAG
+    kinds = {codec.name: codec.e2e_kind for _g, codec in example.messages_by_key().values()}
+    assert kinds == {"BJM1_Boom": "none", "HYD_CylPressA": "j1939", "HYD_CylPressB": "none",
+                     "HYD_Supply": "none", "VLV_BoomCmd": "j1939", "BOOM_Status": "none",
+                     "RIG_BoomPos": "none"}
+    assert all(key & EXTENDED_FLAG for key in example.messages_by_key())
+    assert [c.name for c in example.messages_of("chamber")] == ["HYD_CylPressA",
+                                                                "HYD_CylPressB"]
 
 
 def test_a_29_bit_joystick_frame_is_accepted_by_the_port(example: Contract) -> None:
@@ -78,8 +82,8 @@ def test_a_configured_source_address_rejects_other_senders(example: Contract) ->
 def test_any_source_address_is_accepted_where_none_is_configured(example: Contract) -> None:
     """The chamber pressures match their PGN from whichever source address sends them."""
     port = InputPort(example)
-    codec = example.message("chamber")
-    frame = example.sender("chamber").frame(CHAMBER, 1.0)
+    codec = example.messages_of("chamber")[0]
+    frame = example.senders("chamber")[0].frame(CHAMBER, 1.0)
     moved = 0x0CFF1077
     # The J1939 checksum covers the ID: re-protect for the other source address.
     word = int.from_bytes(frame.data, "little") & ~(0xF << codec.checksum_shift)
@@ -108,8 +112,8 @@ def test_pdu1_pgn_leaves_out_the_destination_address() -> None:
 
 def test_a_wrong_j1939_checksum_is_rejected(example: Contract) -> None:
     """A chamber frame whose checksum nibble is off is a bad CRC, not a reading."""
-    receiver = example.receiver("chamber")
-    frame = example.sender("chamber").frame(CHAMBER, 1.0)
+    receiver = example.receivers("chamber")[0]
+    frame = example.senders("chamber")[0].frame(CHAMBER, 1.0)
     data = bytearray(frame.data)
     data[7] ^= 0x10  # the checksum nibble (bits 60..63)
     result = receiver.accept(can.Message(arbitration_id=frame.arbitration_id,
@@ -119,8 +123,8 @@ def test_a_wrong_j1939_checksum_is_rejected(example: Contract) -> None:
 
 def test_a_repeated_j1939_counter_is_rejected(example: Contract) -> None:
     """The J1939 message counter is tracked like ours: the same frame twice is a repeat."""
-    receiver = example.receiver("chamber")
-    frame = example.sender("chamber").frame(CHAMBER, 1.0)
+    receiver = example.receivers("chamber")[0]
+    frame = example.senders("chamber")[0].frame(CHAMBER, 1.0)
     assert not isinstance(receiver.accept(frame, 1.0), Rejected)
     result = receiver.accept(frame, 1.0015)
     assert isinstance(result, Rejected) and result.reason is RejectReason.REPEATED_COUNTER
@@ -139,11 +143,12 @@ def test_kpa_and_per_mille_arrive_in_the_controller_units(example: Contract) -> 
     binding = example.binding("pressure_a")
     assert binding.signal.unit == "bar" and binding.signal.scale == pytest.approx(0.05)
     port = InputPort(example)
-    port.feed(example.sender("chamber").frame(CHAMBER, 1.0), 1.0)
+    for sender in example.senders("chamber"):
+        port.feed(sender.frame(CHAMBER, 1.0), 1.0)
     inputs = port.snapshot(0, 1.0)
     assert inputs.pressure_a_pa == pytest.approx(120.0e5)
     assert inputs.pressure_b_pa == pytest.approx(35.5e5)
-    raw = int.from_bytes(example.sender("chamber").frame(CHAMBER, 1.0).data[0:2], "little")
+    raw = int.from_bytes(example.senders("chamber")[0].frame(CHAMBER, 1.0).data[0:2], "little")
     assert raw * 5.0 == pytest.approx(12000.0)  # on the wire: 12000 kPa
 
 
@@ -241,8 +246,8 @@ def test_invariants_check_a_counter_only_where_the_message_has_one(
 def test_an_unmapped_required_role_names_the_role_not_our_default_message(
         example_cfg: CpsConfig) -> None:
     """A role left out of [can.roles] is reported as missing, not as CPS_... not found."""
-    roles = {k: v for k, v in example_cfg.can.roles.items() if k != "pressure_b"}
-    with pytest.raises(ContractError, match=r"required role 'pressure_b' is not mapped"):
+    roles = {k: v for k, v in example_cfg.can.roles.items() if k != "pressure_t"}
+    with pytest.raises(ContractError, match=r"required role 'pressure_t' is not mapped"):
         Contract.from_dbc_path(EXAMPLE_DBC, roles, messages=example_cfg.can.messages)
 
 
@@ -252,3 +257,87 @@ def test_the_j1939_checksum_follows_the_tsc1_rule() -> None:
     word = int.from_bytes(bytes([1, 2, 3, 4, 5, 6, 7, 5]), "little")
     total = 15 + 1 + 2 + 3 + 4 + 5 + 6 + 7 + 5  # 48 = 0x30
     assert e2e.j1939_checksum(15, word, 8) == ((total >> 4) + total) & 0xF == 3
+
+
+def _chamber_frames(example: Contract, values: dict[str, float], time_s: float
+                    ) -> list[can.Message]:
+    return [sender.frame(values, time_s) for sender in example.senders("chamber")]
+
+
+def test_a_and_b_in_separate_messages_each_arrive_on_their_own(example: Contract) -> None:
+    """Pressure A and B come in two messages: both reach the inputs; only A before B is
+    no chamber reading yet (B NaN, its status not available, the group's age inf)."""
+    port = InputPort(example)
+    a_frame, b_frame = _chamber_frames(example, CHAMBER, 1.0)
+    port.feed(a_frame, 1.0)
+    only_a = port.snapshot(0, 1.001)
+    assert only_a.pressure_a_pa == pytest.approx(120.0e5) and math.isnan(only_a.pressure_b_pa)
+    assert only_a.status_b == SensorStatus.NOT_AVAILABLE and math.isinf(only_a.chamber_age_s)
+    port.feed(b_frame, 1.0005)
+    both = port.snapshot(1, 1.002)
+    assert both.pressure_b_pa == pytest.approx(35.5e5)
+    assert both.status_b == SensorStatus.OK  # no status signal: OK while B arrives
+    assert both.chamber_age_s == pytest.approx(0.002)  # the older of the two
+
+
+def test_each_message_of_a_group_has_its_own_timeout(example: Contract) -> None:
+    """B's limit is 15 ms against the group's 10 ms: B 12 ms old is not stale (scaled age
+    8 ms), A 12 ms old is."""
+    port = InputPort(example)
+    a_frame, b_frame = _chamber_frames(example, CHAMBER, 1.0)
+    port.feed(a_frame, 1.000)
+    port.feed(b_frame, 0.988)
+    assert port.snapshot(0, 1.000).chamber_age_s == pytest.approx(0.012 * 10 / 15)
+    port.feed(_chamber_frames(example, CHAMBER, 1.0)[1], 1.000)
+    assert port.snapshot(1, 1.012).chamber_age_s == pytest.approx(0.012)
+
+
+def test_a_rejected_b_frame_flags_the_chamber_group(example: Contract) -> None:
+    """A B frame out of range flags the chamber group's E2E error for that cycle."""
+    port = InputPort(example)
+    _a, b_frame = _chamber_frames(example, CHAMBER, 1.0)
+    data = bytearray(b_frame.data)
+    data[4] = data[5] = 0xFF  # 65535 * 0.05 = 3276.75 bar, beyond the DBC's 500
+    port.feed(can.Message(arbitration_id=b_frame.arbitration_id, is_extended_id=True, dlc=8,
+                          data=bytes(data)), 1.0)
+    assert port.snapshot(0, 1.0).chamber_e2e_error is True
+    assert port.counters.out_of_range == 1
+
+
+def test_j1939_error_and_not_available_codes_are_invalid_readings(
+        example_cfg: CpsConfig, tmp_path: Path) -> None:
+    """A 16-bit J1939 value whose DBC range spans every raw code: 0xFE00 ("error") and
+    0xFFFF ("not available") are out of range, 0xFAFF (the top valid code) is a reading."""
+    dbc = EXAMPLE_DBC.read_bytes().decode("cp1252").replace(
+        "PumpPress : 0|16@1+ (0.05,0) [0|500]", "PumpPress : 0|16@1+ (0.05,0) [0|3276.75]")
+    path = tmp_path / "wide.dbc"
+    path.write_bytes(dbc.encode("cp1252"))
+    contract = Contract.from_dbc_path(path, dict(example_cfg.can.roles),
+                                      messages=example_cfg.can.messages)
+    assert contract.binding("pressure_s").signal.raw_high == 0xFAFF
+    receiver, sender = contract.receivers("supply")[0], contract.senders("supply")[0]
+    verdicts = {}
+    for code in (0xFAFF, 0xFE00, 0xFFFF):
+        data = bytearray(sender.frame({"pressure_s": 200.0, "pressure_t": 20.0}, 1.0).data)
+        data[0:2] = code.to_bytes(2, "little")
+        result = receiver.accept(can.Message(arbitration_id=0x18FF1152, is_extended_id=True,
+                                             dlc=8, data=bytes(data)), 1.0)
+        verdicts[code] = result.reason if isinstance(result, Rejected) else "reading"
+    assert verdicts == {0xFAFF: "reading", 0xFE00: RejectReason.OUT_OF_RANGE,
+                        0xFFFF: RejectReason.OUT_OF_RANGE}
+
+
+def test_a_machine_without_position_or_sensor_status_runs(
+        example_cfg: CpsConfig, tmp_path: Path) -> None:
+    """Position, velocity and every status role left out: the contract resolves, the port
+    gives NaN position with an infinite age and OK statuses while pressures arrive."""
+    roles = {k: v for k, v in example_cfg.can.roles.items()
+             if k not in ("position", "velocity", "status_a", "status_s", "status_t")}
+    contract = Contract.from_dbc_path(EXAMPLE_DBC, roles, messages=example_cfg.can.messages)
+    assert "position" not in contract.groups and not contract.is_mapped("status_a")
+    port = InputPort(contract)
+    for sender in contract.senders("chamber"):
+        port.feed(sender.frame(CHAMBER, 1.0), 1.0)
+    inputs = port.snapshot(0, 1.0)
+    assert inputs.status_a == SensorStatus.OK and math.isnan(inputs.position_m)
+    assert math.isinf(inputs.position_age_s)

@@ -92,7 +92,7 @@ def test_a_signal_beyond_the_dlc_exits_2(tmp_path: Path,
 def test_a_required_role_missing_exits_2_naming_it(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """pressure_b left out of [can.roles]: the error names the role, not a CPS_ message."""
-    path = _machine(tmp_path, config_edit=('pressure_b = "HYD_CylPressA.CylPressB"\n', ""))
+    path = _machine(tmp_path, config_edit=('pressure_b = "HYD_CylPressB.CylPressB"\n', ""))
     status, err = _check(path, capsys)
     assert status == 2 and "required role 'pressure_b' is not mapped" in err
 

@@ -83,6 +83,8 @@ def batch_unsupported(contract: Contract) -> str | None:
     set-up check; the tests prove the agreement over random payloads). Answered once per
     contract (a contract does not change once built).
     """
+    if not contract.one_message_per_group:
+        return "a group in several messages or an unmapped optional group (the frame path)"
     for group in contract.groups:
         codec = contract.message(group)
         if codec.is_extended_id or codec.e2e_kind == "j1939":

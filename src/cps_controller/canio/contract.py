@@ -29,7 +29,7 @@ from typing import Any
 
 import cantools
 
-from cps_controller.canio.codec import MessageCodec, build_message
+from cps_controller.canio.codec import MessageCodec
 from cps_controller.canio.endpoints import FrameReceiver, FrameSender, RoleBinding
 from cps_controller.canio.ids import (
     J1939_PGN_BITS,
@@ -38,13 +38,8 @@ from cps_controller.canio.ids import (
     describe_key,
     frame_key,
 )
-from cps_controller.canio.mapping import (
-    check_finite,
-    e2e_spec,
-    in_controller_units,
-    is_j1939,
-    role_unit_factor,
-)
+from cps_controller.canio.mapping import is_j1939
+from cps_controller.canio.resolve import Resolver
 from cps_controller.config import DEFAULT_ROLES, CpsConfig
 from cps_controller.errors import ContractError
 from cps_controller.resources import data_root
@@ -101,108 +96,54 @@ class Contract:
         self.check_e2e = check_e2e
         self._database = database
         self._settings: Mapping[str, Any] = messages or {}
-        self._units: Mapping[str, str] = units or {}
-        self._explicit = set(roles) if explicit_roles is None else explicit_roles
-        self._messages = {str(m.name): m for m in database.messages}
-        self._codecs: dict[str, MessageCodec] = {}
-        self._bindings: dict[str, RoleBinding] = {}
-        self._group_codec: dict[str, MessageCodec] = {}
-        targets = {role: _split_target(role, roles.get(role, DEFAULT_ROLES[role]))
-                   for group_roles in GROUPS.values() for role in group_roles}
-        for group, group_roles in GROUPS.items():
-            self._resolve_group(group, {role: targets[role] for role in group_roles}, targets)
-        self._index_keys()
+        explicit = set(roles) if explicit_roles is None else explicit_roles
+        resolution = Resolver(database, dbc_path, GROUPS, self._settings, units or {}).run(
+            roles, explicit)
+        self._bindings: dict[str, RoleBinding] = resolution.bindings
+        self._group_messages = {
+            group: tuple(resolution.codecs[name] for name in names)
+            for group, names in resolution.group_messages.items()}
+        self._message_roles = resolution.message_roles
+        self._index_keys(database)
         self.timeouts_s: dict[str, float] = {
-            group: _default_timeout_s(codec) for group, codec in self._group_codec.items()
+            group: min(_default_timeout_s(c) for c in codecs)
+            for group, codecs in self._group_messages.items()
         }
         if timeouts_s:
-            self.timeouts_s.update(timeouts_s)
-        for group, codec in self._group_codec.items():
-            settings = self._settings.get(codec.name)
-            if settings is not None and settings.timeout_ms is not None:
-                self.timeouts_s[group] = settings.timeout_ms / 1000.0
+            self.timeouts_s.update({g: t for g, t in timeouts_s.items()
+                                    if g in self._group_messages})
+        # Per message: its own [can.messages] timeout_ms, else its group's.
+        self._message_timeout_s: dict[str, float] = {}
+        for group, codecs in self._group_messages.items():
+            for codec in codecs:
+                settings = self._settings.get(codec.name)
+                configured = None if settings is None else settings.timeout_ms
+                self._message_timeout_s[codec.name] = (
+                    self.timeouts_s[group] if configured is None else configured / 1000.0)
+            if len(codecs) == 1:
+                self.timeouts_s[group] = self._message_timeout_s[codecs[0].name]
 
-    def _codec_of(self, role: str, message_name: str, signal_name: str,
-                  targets: Mapping[str, tuple[str, str]]) -> MessageCodec:
-        """The precompiled message a role names (built once, E2E as configured)."""
-        dbc_path = self.dbc_path
-        if message_name not in self._messages:
-            if role not in self._explicit:
-                raise ContractError(
-                    f"{dbc_path}: required role {role!r} is not mapped: add "
-                    f"{role} = \"Message.Signal\" to [can.roles] (the DBC's messages are "
-                    f"{sorted(self._messages)})"
-                )
-            raise ContractError(
-                f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: no message "
-                f"{message_name!r}; the DBC has {sorted(self._messages)}"
-            )
-        codec = self._codecs.get(message_name)
-        if codec is None:
-            message = self._messages[message_name]
-            used = {s for m, s in targets.values() if m == message_name}
-            try:
-                check_finite(message)
-                codec = build_message(message, e2e_spec(self._settings.get(message_name), used))
-            except ContractError as err:
-                raise ContractError(f"{dbc_path}: {err}") from err
-            self._codecs[message_name] = codec
-        return codec
-
-    def _resolve_group(self, group: str, targets: Mapping[str, tuple[str, str]],
-                       every: Mapping[str, tuple[str, str]]) -> None:
-        dbc_path = self.dbc_path
-        for role, (message_name, signal_name) in targets.items():
-            codec = self._codec_of(role, message_name, signal_name, every)
-            names = [s.name for s in codec.signals]
-            if signal_name not in names:
-                raise ContractError(
-                    f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: message "
-                    f"{message_name} has no signal {signal_name!r}; its signals are {names}"
-                )
-            if signal_name in (codec.crc_signal, codec.counter_signal, codec.checksum_signal):
-                raise ContractError(
-                    f"{dbc_path}: role {role!r} -> {message_name}.{signal_name}: that signal "
-                    f"is the message's E2E CRC/checksum/counter, filled by the codec"
-                )
-        used = sorted({message for message, _ in targets.values()})
-        if len(used) != 1:
-            listing = ", ".join(f"{r} -> {m}.{s}" for r, (m, s) in targets.items())
-            raise ContractError(
-                f"{dbc_path}: the roles of group {group!r} must live in one message, "
-                f"found {used}: {listing}"
-            )
-        codec = self._codecs[used[0]]
-        self._group_codec[group] = codec
-        for role, (message_name, signal_name) in targets.items():
-            sig = codec.signal(signal_name)
-            try:
-                factor = role_unit_factor(role, message_name, sig, self._units.get(role))
-            except ContractError as err:
-                raise ContractError(f"{dbc_path}: {err}") from err
-            self._bindings[role] = RoleBinding(
-                role, group, message_name, in_controller_units(sig, factor, role)
-            )
-
-    def _index_keys(self) -> None:
-        """Frame keys (:mod:`.ids`) per group; each group needs a message of its own."""
+    def _index_keys(self, database: Any) -> None:
+        """Frame keys (:mod:`.ids`) of every message; two messages on one key are refused."""
         by_key: dict[int, str] = {}
+        self._codec_by_key: dict[int, MessageCodec] = {}
         j1939: list[J1939Match] = []
-        self._key_of_group: dict[str, int] = {}
-        for group, codec in self._group_codec.items():
-            key = frame_key(codec.frame_id, codec.is_extended_id)
-            other = by_key.get(key)
-            if other is not None:
-                raise ContractError(
-                    f"{self.dbc_path}: groups {other!r} and {group!r} both map to message "
-                    f"{codec.name} (ID {describe_key(key)}); each group needs its own message"
-                )
-            by_key[key] = group
-            self._key_of_group[group] = key
-            settings = self._settings.get(codec.name)
-            if is_j1939(self._messages[codec.name], settings):
-                source = None if settings is None else settings.source_address
-                j1939.append(J1939Match(key, codec.frame_id & J1939_PGN_BITS, source))
+        dbc_messages = {str(m.name): m for m in database.messages}
+        for group, codecs in self._group_messages.items():
+            for codec in codecs:
+                key = frame_key(codec.frame_id, codec.is_extended_id)
+                other = by_key.get(key)
+                if other is not None:
+                    raise ContractError(
+                        f"{self.dbc_path}: groups {other!r} and {group!r} both map to "
+                        f"message {codec.name} (ID {describe_key(key)}); each group needs "
+                        f"its own message")
+                by_key[key] = group
+                self._codec_by_key[key] = codec
+                settings = self._settings.get(codec.name)
+                if is_j1939(dbc_messages[codec.name], settings):
+                    source = None if settings is None else settings.source_address
+                    j1939.append(J1939Match(key, codec.frame_id & J1939_PGN_BITS, source))
         self._group_by_id = by_key
         self.matcher = FrameMatcher(set(by_key), j1939)
 
@@ -265,25 +206,66 @@ class Contract:
 
     @property
     def groups(self) -> tuple[str, ...]:
-        return tuple(GROUPS)
+        """The mapped groups, in :data:`GROUPS` order (``position`` may be absent)."""
+        return tuple(g for g in GROUPS if g in self._group_messages)
+
+    @property
+    def one_message_per_group(self) -> bool:
+        """True for our own layout: every group mapped, each in one message of its own that
+        carries all of the group's roles (the ports' and the batch path's fast case)."""
+        return all(
+            len(self._group_messages.get(g, ())) == 1
+            and self._message_roles[self._group_messages[g][0].name] == roles
+            for g, roles in GROUPS.items())
 
     @property
     def database(self) -> Any:
         """The cantools database (reference codec, tools)."""
         return self._database
 
+    def messages_of(self, group: str) -> tuple[MessageCodec, ...]:
+        """The precompiled messages of a group (one, or several for a split chamber/supply);
+        ContractError for an unknown or unmapped group."""
+        codecs = self._group_messages.get(group)
+        if codecs is None:
+            if group in GROUPS:
+                raise ContractError(f"{self.dbc_path}: group {group!r} is not mapped "
+                                    f"(roles {', '.join(GROUPS[group])})")
+            raise ContractError(f"unknown group {group!r}; groups: {list(GROUPS)}")
+        return codecs
+
     def message(self, group: str) -> MessageCodec:
-        """The precompiled message of a group; ContractError for an unknown group."""
-        try:
-            return self._group_codec[group]
-        except KeyError as err:
-            raise ContractError(f"unknown group {group!r}; groups: {list(GROUPS)}") from err
+        """The precompiled message of a one-message group; ContractError for an unknown or
+        unmapped group, or one whose roles come from several messages (:meth:`messages_of`)."""
+        codecs = self.messages_of(group)
+        if len(codecs) != 1:
+            raise ContractError(f"{self.dbc_path}: group {group!r} comes in "
+                                f"{len(codecs)} messages ({', '.join(c.name for c in codecs)})")
+        return codecs[0]
+
+    def messages_by_key(self) -> dict[int, tuple[str, MessageCodec]]:
+        """Every mapped message by frame key: (group, codec)."""
+        return {key: (self._group_by_id[key], codec)
+                for key, codec in self._codec_by_key.items()}
+
+    def roles_in(self, message_name: str) -> tuple[str, ...]:
+        """The mapped roles a message carries, in group order."""
+        return self._message_roles[message_name]
+
+    def is_mapped(self, role: str) -> bool:
+        """Whether the DBC carries ``role`` (optional roles may be absent)."""
+        return role in self._bindings
+
+    def message_timeout_s(self, message_name: str) -> float:
+        """A message's staleness and resynchronisation limit (s): its ``timeout_ms``, else
+        its group's."""
+        return self._message_timeout_s[message_name]
 
     def cycle_time_s(self, group: str) -> float:
-        """The period of a group's message (s): the DBC's GenMsgCycleTime, else
-        :data:`DEFAULT_CYCLE_TIME_S`. What a simulated sender of that message keeps to."""
-        cycle_time_s = self.message(group).cycle_time_s
-        return DEFAULT_CYCLE_TIME_S if cycle_time_s is None else cycle_time_s
+        """The period of a group's message (s; the shortest of a split group's): the DBC's
+        GenMsgCycleTime, else :data:`DEFAULT_CYCLE_TIME_S`. What a simulated sender keeps to."""
+        times = [c.cycle_time_s for c in self.messages_of(group) if c.cycle_time_s is not None]
+        return min(times) if times else DEFAULT_CYCLE_TIME_S
 
     def binding(self, role: str) -> RoleBinding:
         """Where a role lives; ContractError for an unknown role."""
@@ -293,8 +275,9 @@ class Contract:
             raise ContractError(f"unknown role {role!r}; roles: {sorted(self._bindings)}") from err
 
     def bindings(self) -> tuple[RoleBinding, ...]:
-        """Every role binding, in group order."""
-        return tuple(self._bindings[role] for roles in GROUPS.values() for role in roles)
+        """Every mapped role's binding, in group order."""
+        return tuple(self._bindings[role] for roles in GROUPS.values() for role in roles
+                     if role in self._bindings)
 
     def group_of(self, arbitration_id: int, is_extended: bool = False) -> str | None:
         """The group whose message a frame with this ID belongs to (J1939 by PGN), or None."""
@@ -302,27 +285,40 @@ class Contract:
         return None if key is None else self._group_by_id.get(key)
 
     def key(self, group: str) -> int:
-        """The frame key (:func:`.ids.frame_key`) of a group's message."""
-        self.message(group)
-        return self._key_of_group[group]
+        """The frame key (:func:`.ids.frame_key`) of a one-message group's message."""
+        codec = self.message(group)
+        return frame_key(codec.frame_id, codec.is_extended_id)
 
     # --- codecs -----------------------------------------------------------------------------
 
-    def _group_bindings(self, group: str) -> list[RoleBinding]:
-        self.message(group)
-        return [self._bindings[role] for role in GROUPS[group]]
+    def _message_bindings(self, codec: MessageCodec) -> list[RoleBinding]:
+        return [self._bindings[role] for role in self._message_roles[codec.name]]
 
     def sender(self, group: str) -> FrameSender:
-        """A new sender for a group, with its own alive counter."""
-        return FrameSender(group, self.message(group), self._group_bindings(group))
+        """A new sender for a one-message group, with its own alive counter."""
+        return self._sender(group, self.message(group))
+
+    def senders(self, group: str) -> tuple[FrameSender, ...]:
+        """New senders, one per message of a group (each with its own counter)."""
+        return tuple(self._sender(group, codec) for codec in self.messages_of(group))
+
+    def _sender(self, group: str, codec: MessageCodec) -> FrameSender:
+        return FrameSender(group, codec, self._message_bindings(codec))
 
     def receiver(self, group: str) -> FrameReceiver:
-        """A new receiver for a group, with its own counter tracking."""
+        """A new receiver for a one-message group, with its own counter tracking."""
+        return self._receiver(group, self.message(group))
+
+    def receivers(self, group: str) -> tuple[FrameReceiver, ...]:
+        """New receivers, one per message of a group, each with its own timeout."""
+        return tuple(self._receiver(group, codec) for codec in self.messages_of(group))
+
+    def _receiver(self, group: str, codec: MessageCodec) -> FrameReceiver:
         return FrameReceiver(
             group,
-            self.message(group),
-            self._group_bindings(group),
-            timeout_s=self.timeouts_s[group],
+            codec,
+            self._message_bindings(codec),
+            timeout_s=self._message_timeout_s[codec.name],
             max_counter_jump=self.max_counter_jump,
             check_e2e=self.check_e2e,
         )
@@ -336,13 +332,6 @@ def load_database(path: Path) -> Any:
         raise ContractError(f"{path}: cannot read the DBC: {err.strerror or err}") from err
     except Exception as err:  # cantools raises ParseError, ValueError, UnsupportedDatabaseFormat
         raise ContractError(f"{path}: not a valid DBC: {err}") from err
-
-
-def _split_target(role: str, target: str) -> tuple[str, str]:
-    message, sep, signal = target.partition(".")
-    if not sep or not message or not signal or "." in signal:
-        raise ContractError(f"role {role!r} = {target!r}: expected 'Message.Signal'")
-    return message, signal
 
 
 def _default_timeout_s(codec: MessageCodec) -> float:

@@ -23,6 +23,7 @@ import can
 
 from cps_controller.canio.contract import GROUPS, OUTPUT_GROUPS, Contract
 from cps_controller.canio.endpoints import FrameReceiver, Rejected, RejectReason
+from cps_controller.canio.layout import InputLayout
 from cps_controller.core.types import INF, Inputs, Outputs, SensorStatus
 from cps_controller.errors import ContractError
 from cps_controller.units import BAR_TO_PA, KN_TO_N
@@ -86,38 +87,44 @@ class InputPort:
     def __init__(self, contract: Contract) -> None:
         self.contract = contract
         self.counters = PortCounters()
+        # One slot per input message (canio/layout.py); our own layout has one per group
+        # (joystick, chamber, supply, position) and takes the fast path of _assemble.
+        layout = InputLayout(contract)
+        self._general: InputLayout | None = (
+            None if contract.one_message_per_group and layout.uniform_ages else layout)
         self._receivers: dict[int, FrameReceiver] = {}
         self._own_ids: set[int] = set()
-        # Per received frame ID: (receiver, slot, group). Slots index the per-group lists
-        # below (joystick, chamber, supply, position), so a frame costs no dict building.
+        # Per received frame key: (receiver, slot, group), so a frame costs no dict building.
         self._dispatch: dict[int, tuple[FrameReceiver, int, str]] = {}
         self._slot_of: dict[str, int] = {}
         # Keyed by frame key (canio/ids.py): a standard frame's key is its ID.
         self._matcher = contract.matcher
-        for group in GROUPS:
-            key = contract.key(group)
+        for key, (group, _codec) in contract.messages_by_key().items():
             if group in OUTPUT_GROUPS:
                 self._own_ids.add(key)
-            else:
-                receiver = contract.receiver(group)
-                self._receivers[key] = receiver
-                slot = self._slot_of[group] = len(self._slot_of)
-                self._dispatch[key] = (receiver, slot, group)
-        self._groups: tuple[str, ...] = tuple(self._slot_of)
-        if len(self._groups) != 4:  # snapshot() and _assemble() know four input slots
+        for slot, receiver in enumerate(layout.receivers):
+            key = layout.slot_keys[slot]
+            self._receivers[key] = receiver
+            self._dispatch[key] = (receiver, slot, layout.slot_groups[slot])
+            self._slot_of.setdefault(layout.slot_groups[slot], slot)
+        slots = len(layout.receivers)
+        self._groups: tuple[str, ...] = (
+            tuple(layout.slot_groups) if self._general is None else tuple(layout.slot_names))
+        if self._general is None and self._groups != ("joystick", "chamber", "supply",
+                                                      "position"):
             raise ContractError(f"input port: expected 4 input groups, got {self._groups}")
-        self._joystick = self._slot_of["joystick"]
-        self._chamber = self._slot_of["chamber"]
-        self._supply = self._slot_of["supply"]
-        self._position = self._slot_of["position"]
-        # Latest accepted values per slot in the group's role order (None before the first).
-        self._latest: list[tuple[float, ...] | None] = [None] * len(self._groups)
-        self._time_s: list[float | None] = [None] * len(self._groups)
-        self._rejected_since: list[bool] = [False] * len(self._groups)
-        self._receiver_of_slot = [self._receivers[contract.key(g)] for g in self._groups]
-        position_roles = self._receiver_of_slot[self._position].roles
-        self._position_index = position_roles.index("position")
-        self._velocity_index = position_roles.index("velocity")
+        self._joystick, self._chamber, self._supply, self._position = 0, 1, 2, 3
+        # Latest accepted values per slot in the message's role order (None before the first).
+        self._latest: list[tuple[float, ...] | None] = [None] * slots
+        self._time_s: list[float | None] = [None] * slots
+        self._rejected_since: list[bool] = [False] * slots
+        self._receiver_of_slot = list(layout.receivers)
+        self._position_index = 0
+        self._velocity_index = 1
+        if self._general is None:
+            position_roles = self._receiver_of_slot[self._position].roles
+            self._position_index = position_roles.index("position")
+            self._velocity_index = position_roles.index("velocity")
 
     def feed(self, msg: can.Message, time_s: float) -> None:
         """Take one received frame seen at ``time_s`` (s, the shell's clock). Never raises."""
@@ -160,7 +167,8 @@ class InputPort:
 
     @property
     def groups(self) -> tuple[str, ...]:
-        """The input groups in slot order: the order of a :data:`PortUpdate`'s entries."""
+        """The input groups in slot order: the order of a :data:`PortUpdate`'s entries (for
+        a machine's own layout, :mod:`.layout`: the input messages' names)."""
         return self._groups
 
     def held(self) -> PortUpdate:
@@ -218,18 +226,22 @@ class InputPort:
             setattr(counters, reason, getattr(counters, reason) + count)
 
     def latest(self, group: str) -> dict[str, float]:
-        """Values by role of the latest accepted frame of ``group`` (empty if none)."""
-        slot = self._slot_of.get(group)
-        latest = None if slot is None else self._latest[slot]
-        if latest is None or slot is None:
-            return {}
-        receiver = self._receiver_of_slot[slot]
-        return dict(zip(receiver.roles, latest, strict=True))
+        """Values by role of the latest accepted frames of ``group`` (empty if none)."""
+        values: dict[str, float] = {}
+        for slot, receiver in enumerate(self._receiver_of_slot):
+            row = self._latest[slot]
+            if receiver.group == group and row is not None:
+                values.update(zip(receiver.roles, row, strict=True))
+        return values
 
     def snapshot(self, cycle: int, time_s: float) -> Inputs:
         """The core's inputs at ``time_s``; clears the per-cycle rejection flags. Never raises."""
         inputs = self._assemble(cycle, time_s)
         rejected = self._rejected_since
+        if self._general is not None:
+            for slot in range(len(rejected)):
+                rejected[slot] = False
+            return inputs
         # The four slots one by one: no loop, in either build (this runs every cycle).
         rejected[0] = rejected[1] = rejected[2] = rejected[3] = False
         return inputs
@@ -249,6 +261,9 @@ class InputPort:
         latest = self._latest
         times = self._time_s
         rejected = self._rejected_since
+        general = self._general
+        if general is not None:  # a machine's own layout (canio/layout.py)
+            return general.assemble(latest, times, rejected, cycle, time_s)
         joystick = latest[self._joystick]
         chamber = latest[self._chamber]
         supply = latest[self._supply]

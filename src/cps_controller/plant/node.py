@@ -109,16 +109,21 @@ class PlantNode:
         self._currents_key = contract.key("currents")
         self._currents_extended = contract.message("currents").is_extended_id
         self._matcher = contract.matcher
-        self._chamber = contract.sender("chamber")
-        self._supply = contract.sender("supply")
-        self._position = contract.sender("position")
-        if (self._chamber.roles != ("pressure_a", "pressure_b", "status_a", "status_b")
-                or self._position.roles != ("position", "velocity")
-                or self._currents_rx.roles != ("current_pa", "current_at", "current_pb",
-                                               "current_bt")):
+        # One sender per message: a machine's DBC may put A and B (or S and T) apart, and may
+        # have no position message (the test rig's cord sensor).
+        self._chamber_senders = contract.senders("chamber")
+        self._supply_senders = contract.senders("supply")
+        self._position = contract.sender("position") if "position" in contract.groups else None
+        if self._currents_rx.roles != ("current_pa", "current_at", "current_pb", "current_bt"):
             raise ConfigError("plant node: contract roles not in the expected order")
+        self._chamber = self._chamber_senders[0]
+        # Positional fast path: one chamber message with the four roles in order.
+        self._chamber_positional = len(self._chamber_senders) == 1 and self._chamber.roles == (
+            "pressure_a", "pressure_b", "status_a", "status_b")
         self._chamber_frame = self._chamber.frame_of
-        self._position_frame = self._position.frame_of
+        self._position_frame = (None if self._position is None
+                                or self._position.roles != ("position", "velocity")
+                                else self._position.frame_of)
         self._next_supply_s = 0.0
         self._last_valid_s: float | None = None
         self._commanded: Currents = _OFF
@@ -201,19 +206,22 @@ class PlantNode:
         if self.faults is not None:
             self.faults.advance(time_s)
         sensor_faults = self.sensor_faults
-        if self.faults is None and (not sensor_faults or sensor_faults[0].t_s > time_s + _EPS_S):
+        if self._chamber_positional and self.faults is None and (
+                not sensor_faults or sensor_faults[0].t_s > time_s + _EPS_S):
             # No fault acts on the reading: the values of _chamber_values, sent positionally
             # (role order pressure_a, pressure_b, status_a, status_b; same noise draws, A first).
-            chamber = self._chamber_frame(
+            frames = [self._chamber_frame(
                 time_s, self._pressure_bar(p.pressure_a_pa), self._pressure_bar(p.pressure_b_pa),
                 STATUS_OK, STATUS_OK,
-            )
+            )]
         else:
-            chamber = self._chamber.frame(self._chamber_values(time_s), time_s)
-        frames = [
-            chamber,
-            self._position_frame(time_s, p.position_m * 1e3, p.velocity_m_s * 1e3),
-        ]
+            values = self._chamber_values(time_s)
+            frames = [sender.frame(values, time_s) for sender in self._chamber_senders]
+        if self._position_frame is not None:
+            frames.append(self._position_frame(time_s, p.position_m * 1e3, p.velocity_m_s * 1e3))
+        elif self._position is not None:
+            frames.append(self._position.frame(
+                {"position": p.position_m * 1e3, "velocity": p.velocity_m_s * 1e3}, time_s))
         if time_s + _EPS_S >= self._next_supply_s:
             while self._next_supply_s <= time_s + _EPS_S:
                 self._next_supply_s += self.supply_period_s
@@ -225,7 +233,7 @@ class PlantNode:
             }
             if self.faults is not None:
                 self.faults.apply_sensors("supply", supply, time_s)
-            frames.append(self._supply.frame(supply, time_s))
+            frames.extend(sender.frame(supply, time_s) for sender in self._supply_senders)
         return frames
 
     def advance(self, time_s: float) -> None:

@@ -128,11 +128,8 @@ class CycleSource(ABC):
 def frame_ids(contract: Contract) -> dict[int, tuple[str, str]]:
     """The contract's frame keys (``canio.ids``: an 11-bit ID as is, a 29-bit one flagged)
     -> ``(group, message name)``."""
-    ids: dict[int, tuple[str, str]] = {}
-    for group in contract.groups:
-        codec = contract.message(group)
-        ids[contract.key(group)] = (str(group), str(codec.name))
-    return ids
+    return {key: (str(group), str(codec.name))
+            for key, (group, codec) in contract.messages_by_key().items()}
 
 
 def currents_of(values: Mapping[str, float]) -> Currents:

@@ -85,16 +85,15 @@ def run_check(args: argparse.Namespace) -> int:
     print(f"dbc: {contract.dbc_path}")
     print(f"{'role':<12} {'group':<9} {'message.signal':<34} {'unit':<6} {'range':<20} e2e")
     for binding in contract.bindings():
-        codec = contract.message(binding.group)
+        codec = next(c for c in contract.messages_of(binding.group) if c.name == binding.message)
         sig = binding.signal
         target = f"{binding.message}.{sig.name}"
         span = f"[{sig.low:g}, {sig.high:g}]"
         print(f"{binding.role:<12} {binding.group:<9} {target:<34} {sig.unit:<6} {span:<20} "
               f"{codec.e2e_kind}")
-    for group in contract.groups:
-        codec = contract.message(group)
+    for key, (group, codec) in contract.messages_by_key().items():
         period = "event" if codec.cycle_time_s is None else f"{codec.cycle_time_s * 1e3:g} ms"
-        print(f"group {group:<9} {codec.name} id {describe_key(contract.key(group))} "
-              f"period {period} timeout {contract.timeouts_s[group] * 1e3:g} ms "
+        print(f"group {group:<9} {codec.name} id {describe_key(key)} period {period} "
+              f"timeout {contract.message_timeout_s(codec.name) * 1e3:g} ms "
               f"e2e {codec.e2e_kind}")
     return 0

@@ -46,8 +46,9 @@ class BusFaults:
     """The bus-side faults of one run over the contract's message IDs."""
 
     def __init__(self, contract: Contract, specs: Sequence[FaultSpec]) -> None:
-        self._contract = contract
-        self._codec: dict[str, MessageCodec] = {g: contract.message(g) for g in contract.groups}
+        self._matcher = contract.matcher
+        # Every mapped message by frame key (a split chamber/supply group has several).
+        self._by_key: dict[int, tuple[str, MessageCodec]] = contract.messages_by_key()
         # Faults wait in ``_pending`` (by start) until :meth:`advance` makes them live, and
         # leave when over: the per-frame work is proportional to the faults acting now.
         self._pending = sorted((s for s in specs if s.family in (DROP, E2E, SEND_ERROR)),
@@ -75,7 +76,12 @@ class BusFaults:
 
     def group_of(self, msg: can.Message) -> str | None:
         """The contract group of a frame (29-bit and J1939 too), None for anything else."""
-        return self._contract.group_of(msg.arbitration_id, msg.is_extended_id)
+        entry = self._entry(msg)
+        return None if entry is None else entry[0]
+
+    def _entry(self, msg: can.Message) -> tuple[str, MessageCodec] | None:
+        key = self._matcher.key_of(msg.arbitration_id, msg.is_extended_id)
+        return None if key is None else self._by_key.get(key)
 
     def send_fails(self, group: str, time_s: float) -> bool:
         """True if the controller's send of a ``group`` frame at ``time_s`` fails."""
@@ -89,16 +95,16 @@ class BusFaults:
         """The frame as the receivers see it at ``time_s``: unchanged, corrupted or lost."""
         if not self.enabled:
             return msg
-        group = self.group_of(msg)
-        if group is None:
+        entry = self._entry(msg)
+        if entry is None:
             return msg
+        group, codec = entry
         for spec in self._drops:
             if spec.target == group and spec.active(time_s):
                 _bump(self.counters.dropped, group)
                 return None
         word = int.from_bytes(msg.data, "little")
         original = word
-        codec = self._codec[group]
         counter = (word >> codec.counter_shift) & codec.counter_mask
         for spec in self._e2e:
             if spec.target != group:
@@ -111,13 +117,13 @@ class BusFaults:
                 continue
             if spec.mode == "skip":
                 counter = (counter + int(spec.value)) & codec.counter_mask
-                word = self._protect(group, word, counter)
+                word = self._protect(codec, word, counter)
             elif spec.mode == "repeat":
-                counter = self._last_counter.get(group, counter)
-                word = self._protect(group, word, counter)
+                counter = self._last_counter.get(codec.name, counter)
+                word = self._protect(codec, word, counter)
             elif spec.mode == "bad_crc":
                 word ^= 0xFF
-        self._last_counter[group] = counter
+        self._last_counter[codec.name] = counter
         if word == original:
             return msg
         _bump(self.counters.corrupted, group)
@@ -125,8 +131,7 @@ class BusFaults:
                      is_extended_id=msg.is_extended_id, dlc=msg.dlc,
                      data=word.to_bytes(len(msg.data), "little"), check=False)
 
-    def _protect(self, group: str, word: int, counter: int) -> int:
-        codec = self._codec[group]
+    def _protect(self, codec: MessageCodec, word: int, counter: int) -> int:
         if codec.e2e_kind == "j1939":
             cleared = ~(codec.counter_mask << codec.counter_shift) & ~(0xF << codec.checksum_shift)
             return codec.protect(word & cleared, counter)

@@ -1,0 +1,135 @@
+"""The input port's general layout: a machine's messages, not our one-message-per-group.
+
+:class:`InputLayout` says, for any resolved contract, which input message fills which slot of
+the port and where every role's value sits (slot, index), and assembles the core's ``Inputs``
+from the slots. What it adds to the one-message case (``port.InputPort``'s own fast path):
+
+- a group may come in several messages (A and B pressures apart): its age is the oldest of its
+  messages' ages, each scaled by the group's configured timeout over the message's own
+  (``[can.messages.<Name>] timeout_ms``), so the core's one staleness limit per group trips
+  when any message is older than its own limit; a rejection in any message flags the group;
+- a sensor-status role the DBC does not have reads OK while its pressure's message has
+  arrived (not available before); no position message: position and velocity NaN, age inf.
+
+Real-time safe: :meth:`InputLayout.assemble` never raises and builds no dict.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from cps_controller.canio.contract import GROUPS, OUTPUT_GROUPS, Contract
+from cps_controller.canio.endpoints import FrameReceiver
+from cps_controller.core.types import INF, Inputs, SensorStatus
+from cps_controller.units import BAR_TO_PA, MM_TO_M
+
+_NAN = math.nan
+_OK = int(SensorStatus.OK)
+_NOT_AVAILABLE = int(SensorStatus.NOT_AVAILABLE)
+_NO_SLOT = (-1, 0)
+_PRESSURES = (("pressure_a", "status_a"), ("pressure_b", "status_b"),
+              ("pressure_s", "status_s"), ("pressure_t", "status_t"))
+
+
+class InputLayout:
+    """Slots (one per input message), role locations and group ages of a contract."""
+
+    def __init__(self, contract: Contract) -> None:
+        self.receivers: list[FrameReceiver] = []
+        self.slot_groups: list[str] = []
+        self.slot_names: list[str] = []
+        self.slot_keys: list[int] = []
+        self._loc: dict[str, tuple[int, int]] = {}
+        self._group_slots: dict[str, tuple[tuple[int, float], ...]] = {}
+        keys = {codec.name: key for key, (_g, codec) in contract.messages_by_key().items()}
+        for group in GROUPS:
+            if group in OUTPUT_GROUPS or group not in contract.groups:
+                self._group_slots[group] = ()
+                continue
+            slots: list[tuple[int, float]] = []
+            configured = contract.timeouts_s[group]
+            for receiver in contract.receivers(group):
+                slot = len(self.receivers)
+                self.receivers.append(receiver)
+                self.slot_groups.append(group)
+                self.slot_names.append(receiver.codec.name)
+                self.slot_keys.append(keys[receiver.codec.name])
+                for index, role in enumerate(receiver.roles):
+                    self._loc[role] = (slot, index)
+                slots.append((slot, configured / receiver.timeout_s))
+            self._group_slots[group] = tuple(slots)
+        self._joystick = self._group_slots["joystick"]
+        self._chamber = self._group_slots["chamber"]
+        self._supply = self._group_slots["supply"]
+        self._position = self._group_slots["position"]
+        loc = self._loc.get
+        self._deflection = loc("deflection", _NO_SLOT)
+        self._enable = loc("enable", _NO_SLOT)
+        self._pressures = tuple((loc(p, _NO_SLOT), loc(s, _NO_SLOT)) for p, s in _PRESSURES)
+        self._x = loc("position", _NO_SLOT)
+        self._v = loc("velocity", _NO_SLOT)
+
+    @property
+    def uniform_ages(self) -> bool:
+        """True when every message's timeout is its group's (ages need no scaling)."""
+        return all(scale == 1.0 for slots in self._group_slots.values() for _s, scale in slots)
+
+    @staticmethod
+    def _age(slots: tuple[tuple[int, float], ...], times: Sequence[float | None],
+             time_s: float) -> float:
+        if not slots:
+            return INF
+        age = 0.0
+        for slot, scale in slots:
+            t = times[slot]
+            if t is None:
+                return INF
+            scaled = (time_s - t) * scale
+            if scaled > age:
+                age = scaled
+        return age
+
+    @staticmethod
+    def _flag(slots: tuple[tuple[int, float], ...], rejected: Sequence[bool]) -> bool:
+        return any(rejected[slot] for slot, _scale in slots)
+
+    def assemble(self, latest: Sequence[tuple[float, ...] | None],
+                 times: Sequence[float | None], rejected: Sequence[bool], cycle: int,
+                 time_s: float) -> Inputs:
+        """The core's inputs from the slots (values in the controller's units)."""
+
+        def value(where: tuple[int, int]) -> float | None:
+            if where[0] < 0:
+                return None
+            row = latest[where[0]]
+            return None if row is None else row[where[1]]
+
+        deflection = value(self._deflection)
+        enable = value(self._enable)
+        readings: list[float] = []
+        statuses: list[int] = []
+        for pressure_at, status_at in self._pressures:
+            pressure = value(pressure_at)
+            readings.append(_NAN if pressure is None else pressure * BAR_TO_PA)
+            if status_at[0] >= 0:
+                status = value(status_at)
+                statuses.append(_NOT_AVAILABLE if status is None else int(status))
+            else:
+                statuses.append(_NOT_AVAILABLE if pressure is None else _OK)
+        x_mm = value(self._x)
+        v_mm_s = value(self._v)
+        age, flag = self._age, self._flag
+        inputs: Inputs = tuple.__new__(Inputs, (
+            cycle, time_s, 0.0 if deflection is None else deflection,
+            False if enable is None else enable >= 0.5,
+            age(self._joystick, times, time_s), flag(self._joystick, rejected),
+            readings[0], readings[1], statuses[0], statuses[1],
+            age(self._chamber, times, time_s), flag(self._chamber, rejected),
+            readings[2], readings[3], statuses[2], statuses[3],
+            age(self._supply, times, time_s), flag(self._supply, rejected),
+            0,
+            _NAN if x_mm is None else x_mm * MM_TO_M, _NAN if v_mm_s is None else v_mm_s * MM_TO_M,
+            age(self._position, times, time_s),
+        ))
+        return inputs
