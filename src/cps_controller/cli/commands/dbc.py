@@ -2,7 +2,8 @@
 
 ``dbc busload [--bitrate N] [--config FILE | --dbc FILE]`` prints the worst-case bus load per
 message and in total, and warns above 50 %. ``dbc check [--config FILE | --dbc FILE]`` resolves
-the signal roles and prints where each lives.
+the signal roles and prints where each lives. ``dbc suggest DBC`` proposes a ``[can.roles]``
+mapping from signal names, units, widths and cycle times (:mod:`cps_controller.canio.suggest`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,11 @@ def register(subparsers: Any) -> None:
     check = actions.add_parser("check", help="resolve the signal roles and print the mapping")
     _add_source(check)
     check.set_defaults(func=run_check)
+
+    suggest = actions.add_parser(
+        "suggest", help="propose a [can.roles] mapping for DBC (a commented starting config)")
+    suggest.add_argument("dbc", type=Path)
+    suggest.set_defaults(func=run_suggest)
 
 
 def _add_source(parser: argparse.ArgumentParser) -> None:
@@ -96,4 +102,12 @@ def run_check(args: argparse.Namespace) -> int:
         print(f"group {group:<9} {codec.name} id {describe_key(key)} period {period} "
               f"timeout {contract.message_timeout_s(codec.name) * 1e3:g} ms "
               f"e2e {codec.e2e_kind}")
+    return 0
+
+
+def run_suggest(args: argparse.Namespace) -> int:
+    from cps_controller.canio.contract import load_database
+    from cps_controller.canio.suggest import suggestion_text
+
+    print(suggestion_text(load_database(args.dbc), str(args.dbc)), end="")
     return 0
