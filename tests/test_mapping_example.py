@@ -46,6 +46,16 @@ def test_the_example_simulates_without_violations_and_moves(traffic: Path) -> No
     assert frames and all(f.is_extended_id for f in frames)
 
 
+def test_replay_of_the_example_reruns_every_cycle_without_rejections(
+        traffic: Path, tmp_path: Path) -> None:
+    """Plain replay of the 29-bit log: every frame classified, none rejected, exit 0."""
+    status, summary = _replay(traffic, tmp_path)
+    assert status == 0 and summary["cycles"] > 900
+    assert not summary["rejections"]
+    frames = summary["contract_frames"]
+    assert isinstance(frames, dict) and frames["HYD_CylPressB"] > 900
+
+
 def test_replay_compare_of_the_example_is_identical_and_counts_cycles(
         traffic: Path, tmp_path: Path) -> None:
     """--compare on the example's own log: identical, with every current cycle compared."""

@@ -70,6 +70,42 @@ def test_the_input_port_takes_any_frame_and_counts_every_one(batch: list[can.Mes
     assert sum(c.accepted.values()) + c.rejected + foreign == len(batch)
 
 
+J1939_CONTRACT = Contract.from_config(
+    load_config(ROOT / "config" / "examples" / "j1939_excavator.toml"))
+J1939_IDS = [codec.frame_id for _g, codec in J1939_CONTRACT.messages_by_key().values()]
+
+
+@st.composite
+def j1939_frames(draw: st.DrawFn) -> can.Message:
+    """Frames near the J1939 example's: its IDs with any priority and source address, or
+    any 29-bit ID, any payload and DLC."""
+    base = draw(st.sampled_from(J1939_IDS))
+    frame_id = draw(st.one_of(
+        st.just(base),
+        st.builds(lambda p, sa: (base & 0x03FFFF00) | (p << 26) | sa,
+                  st.integers(0, 7), st.integers(0, 255)),
+        st.integers(0, 0x1FFFFFFF)))
+    data = draw(st.binary(min_size=0, max_size=8))
+    msg = can.Message(arbitration_id=frame_id, is_extended_id=True,
+                      data=data, check=False)
+    msg.dlc = draw(st.one_of(st.just(len(data)), st.integers(0, 15)))
+    return msg
+
+
+@FUZZ
+@given(st.lists(j1939_frames(), min_size=1, max_size=40))
+def test_the_j1939_example_port_takes_any_29_bit_frame(batch: list[can.Message]) -> None:
+    """With the J1939 example (split chamber, PGN matching, J1939 checksums) feed never
+    raises, snapshot always works and every frame is counted once."""
+    port = InputPort(J1939_CONTRACT)
+    for k, msg in enumerate(batch):
+        port.feed(msg, k * 1.5e-3)
+    port.snapshot(len(batch), len(batch) * 1.5e-3)
+    c = port.counters
+    foreign = c.unknown_id + c.own_output + c.extended_id
+    assert sum(c.accepted.values()) + c.rejected + foreign == len(batch)
+
+
 @FUZZ
 @given(st.sampled_from(sorted(CONTRACT.groups)), st.binary(min_size=0, max_size=8),
        st.integers(0, 15))
