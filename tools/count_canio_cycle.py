@@ -4,7 +4,8 @@
 One cycle of the contract's traffic as the live loop handles it: the chamber and position
 frames fed to the input port every cycle, joystick and supply every 8th (their 10-12 ms
 period), one snapshot, the currents frame encoded every cycle and the status frame every 8th.
-The frames are built before counting. The script runs itself under ``valgrind --tool=callgrind``
+The frames are built before counting; the collector is frozen and off, as in the live loop.
+The script runs itself under ``valgrind --tool=callgrind``
 for two cycle counts; the difference over the difference in cycles is the per-cycle count,
 start-up and imports cancelled out. Prints JSON. Compare builds by running it with another
 ``PYTHONPATH`` (e.g. a checkout of the base commit's ``src``), same interpreter.
@@ -15,6 +16,7 @@ start-up and imports cancelled out. Prints JSON. Compare builds by running it wi
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import subprocess
 import sys
@@ -44,6 +46,10 @@ def _inner(cycles: int, config: str | None) -> None:
     port, out = InputPort(contract), OutputPort(contract)
     outputs = Outputs(800.0, 0.0, 0.0, 650.0, ControlState.II, 0, 12_000.0, 0.4, 0.1)
     period_s = 0.0015
+    # As the live loop (runtime/rtsetup.py): no collector passes in the cycle.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     for k in range(cycles):
         t = k * period_s
         for frame in loop[k % LOOP]:
