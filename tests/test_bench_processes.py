@@ -89,15 +89,17 @@ class Bench:
         return self.start("hub", ["hub", "--host", "127.0.0.1", "--port", str(self.port)],
                           "hub_listening")
 
-    def plant(self, report: Path, *extra: str) -> BenchProcess:
+    def plant(self, report: Path, *extra: str, config: str | None = None) -> BenchProcess:
         sets = [a for s in BENCH_SET for a in ("--set", s)]
+        configured = [] if config is None else ["--config", config]
         return self.start("plant", ["plant", "--scenario", SCENARIO, "--interface", "remote",
                                     "--channel", self.url, "--rt", "--report", str(report),
-                                    *sets, *extra], "plant_ready")
+                                    *configured, *sets, *extra], "plant_ready")
 
-    def controller(self) -> BenchProcess:
-        sets = [a for s in BENCH_SET for a in ("--set", s)]
-        return self.start("controller", ["run", "--config", "config/paper_simulation.toml",
+    def controller(self, config: str = "config/paper_simulation.toml",
+                   extra_sets: tuple[str, ...] = ()) -> BenchProcess:
+        sets = [a for s in (*BENCH_SET, *extra_sets) for a in ("--set", s)]
+        return self.start("controller", ["run", "--config", config,
                                          "--interface", "remote", "--channel", self.url,
                                          "--set", "runtime.stats_interval_s=1", *sets],
                           "loop_started")
@@ -121,6 +123,25 @@ def wait_exit(proc: BenchProcess, timeout_s: float) -> int:
     if status is None:
         raise AssertionError(f"{proc.name} did not exit:\n{proc.tail(3000)}")
     return status
+
+
+def lockstep_states(config: str | None = None) -> list[str]:
+    from cps_controller.sim.lockstep import run_lockstep
+    from cps_controller.sim.runs import load_run
+
+    scenario, cfg = load_run(SCENARIO, BENCH_SET,
+                             None if config is None else REPO / config)
+    states: list[str] = run_lockstep(scenario, cfg, record_frames=False).summary[
+        "states_sequence"]
+    return states
+
+
+def dedup(states: list[str]) -> list[str]:
+    out: list[str] = []
+    for state in states:
+        if not out or out[-1] != state:
+            out.append(state)
+    return out
 
 
 # "It was moving when stopped": the peak speed over this window before the stop must reach
@@ -222,6 +243,31 @@ def test_the_bench_across_processes_matches_the_lockstep_run(tmp_path: Path) -> 
     for pid in verdict["pids"].values():
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+J1939_EXAMPLE = "config/examples/j1939_excavator.toml"
+# The example's B pressure message has its own 15 ms limit: raised like BENCH_SET's timeouts.
+J1939_BENCH_SET = ("can.messages.HYD_CylPressB.timeout_ms=1000",)
+
+
+def test_the_j1939_example_runs_across_processes_as_in_lockstep(
+        bench: Bench, tmp_path: Path) -> None:
+    """The J1939-style machine (29-bit IDs, J1939 checksums, kPa) on the bench: the plant's
+    drivers accept the 29-bit currents, the state sequence is lockstep's, no E2E error."""
+    report_path = tmp_path / "plant.json"
+    bench.hub()
+    plant = bench.plant(report_path, config=J1939_EXAMPLE)
+    controller = bench.controller(J1939_EXAMPLE, J1939_BENCH_SET)
+    assert wait_exit(plant, 60) == 0
+    controller.popen.send_signal(signal.SIGTERM)
+    assert wait_exit(controller, 15) == 0
+    report = json.loads(report_path.read_text())
+    assert dedup([state for _, state in report["states"]]) == lockstep_states(J1939_EXAMPLE)
+    assert report["node_counters"]["currents_accepted"] > 1000
+    assert report["node_counters"]["currents_rejected"] == 0
+    stopped = next(e for e in controller.events() if e["event"] == "loop_stopped")
+    for counter in ("bad_crc", "repeated_counter", "counter_jump", "extended_id"):
+        assert stopped[f"input_{counter}"] == 0, counter
 
 
 def test_sigkill_of_the_controller_mid_motion_closes_the_valves_and_the_load_holds(

@@ -110,3 +110,37 @@ def test_fd_can_be_turned_off_in_the_bus_kwargs(recorded: list[dict[str, Any]]) 
     open_bus(BusConfig(interface="socketcan", channel="vcan0", kwargs={"fd": False}))
     assert recorded[0]["fd"] is False
 
+
+
+def _kernel_passes(filters: list[dict[str, Any]], arbitration_id: int, extended: bool) -> bool:
+    """What the kernel's CAN_RAW filter does with python-can's filter dicts: with an
+    ``extended`` key the frame kind must match too (the EFF flag joins id and mask)."""
+    for item in filters:
+        mask, can_id = item["can_mask"], item["can_id"]
+        if "extended" in item and item["extended"] != extended:
+            continue
+        if arbitration_id & mask == can_id & mask:
+            return True
+    return False
+
+
+def test_the_j1939_example_filters_pass_its_29_bit_ids_from_any_priority() -> None:
+    """29-bit messages (config/examples/j1939_excavator.toml) get 29-bit filters: every mapped
+    message passes, a J1939 one also under another priority; an unrelated 29-bit ID does not."""
+    from pathlib import Path
+
+    from cps_controller.canio.ids import EXTENDED_FLAG
+    from cps_controller.config import load_config
+
+    example = Path(__file__).resolve().parents[1] / "config" / "examples" / "j1939_excavator.toml"
+    contract = Contract.from_config(load_config(example))
+    filters = InputPort(contract).kernel_filters()
+    keys = [key for key in contract.messages_by_key() if key & EXTENDED_FLAG]
+    assert keys, "the example has 29-bit messages"
+    for key in keys:
+        arbitration_id = key & ~EXTENDED_FLAG
+        assert _kernel_passes(filters, arbitration_id, True), hex(arbitration_id)
+        reprioritised = (arbitration_id & 0x03FFFFFF) | (7 << 26)
+        if contract.matcher.key_of(reprioritised, True) is not None:  # matched by PGN
+            assert _kernel_passes(filters, reprioritised, True), hex(reprioritised)
+    assert not _kernel_passes(filters, 0x1CEBFF00, True)

@@ -63,7 +63,7 @@ def open_bus(
     bus_cfg: BusConfig,
     *,
     receive_own_messages: bool = False,
-    can_filters: Sequence[dict[str, int]] | None = None,
+    can_filters: Sequence[dict[str, int | bool]] | None = None,
 ) -> can.BusABC:
     """Open the configured bus; BusError (or BusUnavailableError) saying what to do.
 

@@ -23,11 +23,14 @@ import can
 
 from cps_controller.canio.contract import GROUPS, OUTPUT_GROUPS, Contract
 from cps_controller.canio.endpoints import FrameReceiver, Rejected, RejectReason
+from cps_controller.canio.ids import EXTENDED_FLAG
+from cps_controller.canio.layout import InputLayout
 from cps_controller.core.types import INF, Inputs, Outputs, SensorStatus
 from cps_controller.errors import ContractError
 from cps_controller.units import BAR_TO_PA, KN_TO_N
 
 STANDARD_ID_MASK = 0x7FF
+EXTENDED_ID_MASK = 0x1FFFFFFF
 
 
 @dataclass(slots=True)
@@ -35,7 +38,8 @@ class PortCounters:
     """What an input port saw since it was built; every field is a frame count.
 
     ``accepted`` per group; one counter per rejection kind; frames of our own output groups
-    (``own_output``); foreign frames by kind (error, remote, FD, 29-bit ID).
+    (``own_output``); foreign frames by kind (error, remote, FD, a 29-bit ID the contract does
+    not have).
     """
 
     accepted: dict[str, int] = field(default_factory=lambda: dict.fromkeys(GROUPS, 0))
@@ -87,49 +91,63 @@ class InputPort:
     def __init__(self, contract: Contract) -> None:
         self.contract = contract
         self.counters = PortCounters()
+        # One slot per input message (canio/layout.py); our own layout has one per group
+        # (joystick, chamber, supply, position) and takes the fast path of _assemble.
+        layout = InputLayout(contract)
+        self._general: InputLayout | None = (
+            None if contract.one_message_per_group and layout.uniform_ages else layout)
         self._receivers: dict[int, FrameReceiver] = {}
         self._own_ids: set[int] = set()
-        # Per received frame ID: (receiver, slot, group). Slots index the per-group lists
-        # below (joystick, chamber, supply, position), so a frame costs no dict building.
+        # Per received frame key: (receiver, slot, group), so a frame costs no dict building.
         self._dispatch: dict[int, tuple[FrameReceiver, int, str]] = {}
         self._slot_of: dict[str, int] = {}
-        for group in GROUPS:
-            codec = contract.message(group)
+        # Keyed by frame key (canio/ids.py): a standard frame's key is its ID.
+        self._matcher = contract.matcher
+        for key, (group, _codec) in contract.messages_by_key().items():
             if group in OUTPUT_GROUPS:
-                self._own_ids.add(codec.frame_id)
-            else:
-                receiver = contract.receiver(group)
-                self._receivers[codec.frame_id] = receiver
-                slot = self._slot_of[group] = len(self._slot_of)
-                self._dispatch[codec.frame_id] = (receiver, slot, group)
-        self._groups: tuple[str, ...] = tuple(self._slot_of)
-        if len(self._groups) != 4:  # snapshot() and _assemble() know four input slots
+                self._own_ids.add(key)
+        for slot, receiver in enumerate(layout.receivers):
+            key = layout.slot_keys[slot]
+            self._receivers[key] = receiver
+            self._dispatch[key] = (receiver, slot, layout.slot_groups[slot])
+            self._slot_of.setdefault(layout.slot_groups[slot], slot)
+        slots = len(layout.receivers)
+        self._groups: tuple[str, ...] = (
+            tuple(layout.slot_groups) if self._general is None else tuple(layout.slot_names))
+        if self._general is None and self._groups != ("joystick", "chamber", "supply",
+                                                      "position"):
             raise ContractError(f"input port: expected 4 input groups, got {self._groups}")
-        self._joystick = self._slot_of["joystick"]
-        self._chamber = self._slot_of["chamber"]
-        self._supply = self._slot_of["supply"]
-        self._position = self._slot_of["position"]
-        # Latest accepted values per slot in the group's role order (None before the first).
-        self._latest: list[tuple[float, ...] | None] = [None] * len(self._groups)
-        self._time_s: list[float | None] = [None] * len(self._groups)
-        self._rejected_since: list[bool] = [False] * len(self._groups)
-        self._receiver_of_slot = [self._receivers[contract.message(g).frame_id]
-                                  for g in self._groups]
-        position_roles = self._receiver_of_slot[self._position].roles
-        self._position_index = position_roles.index("position")
-        self._velocity_index = position_roles.index("velocity")
+        self._joystick, self._chamber, self._supply, self._position = 0, 1, 2, 3
+        # Latest accepted values per slot in the message's role order (None before the first).
+        self._latest: list[tuple[float, ...] | None] = [None] * slots
+        self._time_s: list[float | None] = [None] * slots
+        self._rejected_since: list[bool] = [False] * slots
+        self._receiver_of_slot = list(layout.receivers)
+        self._position_index = 0
+        self._velocity_index = 1
+        if self._general is None:
+            position_roles = self._receiver_of_slot[self._position].roles
+            self._position_index = position_roles.index("position")
+            self._velocity_index = position_roles.index("velocity")
 
-    def kernel_filters(self) -> list[dict[str, int]]:
+    def kernel_filters(self) -> list[dict[str, int | bool]]:
         """Receive filters for the bus (python-can ``can_filters``): the contract's IDs.
 
-        Every frame ID the port counts as its own (input groups and our own outputs), matched
-        on the 11 ID bits only (the contract's IDs are 11-bit), never on the frame kind: where
-        the kernel filters (socketcan), unrelated traffic never reaches the process, while a
-        29-bit, remote or FD frame on one of these IDs still does and is counted as what it
-        is. Error frames pass by the socket's error mask, not by these.
+        Every frame ID the port counts as its own (input groups and our own outputs). An
+        11-bit ID is matched on its 11 bits only, never on the frame kind: where the kernel
+        filters (socketcan), unrelated traffic never reaches the process, while a 29-bit,
+        remote or FD frame on one of these IDs still does and is counted as what it is. A
+        29-bit message of the contract is matched as a 29-bit ID (exactly), a J1939 message by
+        its PGN (any priority; its source address where configured). Error frames pass by
+        the socket's error mask, not by these.
         """
-        ids = sorted({*self._dispatch, *self._own_ids})
-        return [{"can_id": frame_id, "can_mask": STANDARD_ID_MASK} for frame_id in ids]
+        keys = sorted({*self._dispatch, *self._own_ids})
+        filters: list[dict[str, int | bool]] = [
+            {"can_id": key, "can_mask": STANDARD_ID_MASK}
+            for key in keys if not key & EXTENDED_FLAG]
+        filters += [{"can_id": key & ~EXTENDED_FLAG, "can_mask": EXTENDED_ID_MASK,
+                     "extended": True} for key in keys if key & EXTENDED_FLAG]
+        return filters + self._matcher.j1939_filters()
 
     def feed(self, msg: can.Message, time_s: float) -> None:
         """Take one received frame seen at ``time_s`` (s, the shell's clock). Never raises."""
@@ -144,9 +162,14 @@ class InputPort:
             counters.fd_frame += 1
             return
         if msg.is_extended_id:
-            counters.extended_id += 1
-            return
-        arbitration_id = msg.arbitration_id
+            # 29-bit: exact ID or J1939 PGN (canio/ids.py); not the contract's -> counted.
+            key = self._matcher.key_of(msg.arbitration_id, True)
+            if key is None:
+                counters.extended_id += 1
+                return
+            arbitration_id = key
+        else:
+            arbitration_id = msg.arbitration_id
         entry = self._dispatch.get(arbitration_id)
         if entry is None:
             if arbitration_id in self._own_ids:
@@ -167,7 +190,8 @@ class InputPort:
 
     @property
     def groups(self) -> tuple[str, ...]:
-        """The input groups in slot order: the order of a :data:`PortUpdate`'s entries."""
+        """The input groups in slot order: the order of a :data:`PortUpdate`'s entries (for
+        a machine's own layout, :mod:`.layout`: the input messages' names)."""
         return self._groups
 
     def held(self) -> PortUpdate:
@@ -225,18 +249,22 @@ class InputPort:
             setattr(counters, reason, getattr(counters, reason) + count)
 
     def latest(self, group: str) -> dict[str, float]:
-        """Values by role of the latest accepted frame of ``group`` (empty if none)."""
-        slot = self._slot_of.get(group)
-        latest = None if slot is None else self._latest[slot]
-        if latest is None or slot is None:
-            return {}
-        receiver = self._receiver_of_slot[slot]
-        return dict(zip(receiver.roles, latest, strict=True))
+        """Values by role of the latest accepted frames of ``group`` (empty if none)."""
+        values: dict[str, float] = {}
+        for slot, receiver in enumerate(self._receiver_of_slot):
+            row = self._latest[slot]
+            if receiver.group == group and row is not None:
+                values.update(zip(receiver.roles, row, strict=True))
+        return values
 
     def snapshot(self, cycle: int, time_s: float) -> Inputs:
         """The core's inputs at ``time_s``; clears the per-cycle rejection flags. Never raises."""
         inputs = self._assemble(cycle, time_s)
         rejected = self._rejected_since
+        if self._general is not None:
+            for slot in range(len(rejected)):
+                rejected[slot] = False
+            return inputs
         # The four slots one by one: no loop, in either build (this runs every cycle).
         rejected[0] = rejected[1] = rejected[2] = rejected[3] = False
         return inputs
@@ -256,6 +284,9 @@ class InputPort:
         latest = self._latest
         times = self._time_s
         rejected = self._rejected_since
+        general = self._general
+        if general is not None:  # a machine's own layout (canio/layout.py)
+            return general.assemble(latest, times, rejected, cycle, time_s)
         joystick = latest[self._joystick]
         chamber = latest[self._chamber]
         supply = latest[self._supply]

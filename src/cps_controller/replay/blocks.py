@@ -120,7 +120,7 @@ class CycleBlock:
 class SourceContext:
     """What a source needs from the replay: the grid, the contract and the input port.
 
-    ``ids`` maps the contract's 11-bit IDs to ``(group, message name)``; recorded currents are
+    ``ids`` maps the contract's frame keys to ``(group, message name)``; recorded currents are
     decoded only with ``compare``; ``recording_gap_s`` (s) is the longest frame-free span
     that is not a recording gap; ``channel`` the CAN channel to take (None: the log's only
     one); ``port`` is the engine's input port (the per-frame source
@@ -158,12 +158,10 @@ class CycleSource(ABC):
 
 
 def frame_ids(contract: Contract) -> dict[int, tuple[str, str]]:
-    """The contract's 11-bit IDs -> ``(group, message name)``."""
-    ids: dict[int, tuple[str, str]] = {}
-    for group in contract.groups:
-        codec = contract.message(group)
-        ids[int(codec.frame_id)] = (str(group), str(codec.name))
-    return ids
+    """The contract's frame keys (``canio.ids``: an 11-bit ID as is, a 29-bit one flagged)
+    -> ``(group, message name)``."""
+    return {key: (str(group), str(codec.name))
+            for key, (group, codec) in contract.messages_by_key().items()}
 
 
 def currents_of(values: Mapping[str, float]) -> Currents:

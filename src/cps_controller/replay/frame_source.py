@@ -23,6 +23,7 @@ from typing import Any, Final
 import can
 
 from cps_controller.canio.contract import OUTPUT_GROUPS
+from cps_controller.canio.ids import FrameMatcher
 from cps_controller.cycle.protocols import InputPortLike
 from cps_controller.replay.blocks import (
     BACKWARDS_TOLERANCE_S,
@@ -122,7 +123,7 @@ class MessageSource(CycleSource):
             else:
                 code[frame_id] = _STATUS
         frames = _one_channel(iter(self._frames), context.channel, result, self._path())
-        search = _OriginSearch(code, result, self.line_number)
+        search = _OriginSearch(code, result, self.line_number, context.contract.matcher)
         search.run(frames)
         origin, error = search.origin, search.error
         if origin is None or search.first_s is None:
@@ -194,10 +195,13 @@ def _raising(error: LogReadError) -> Iterator[can.Message]:
     yield  # pragma: no cover - makes this a generator
 
 
-def _is_output(msg: can.Message, code: dict[int, int]) -> bool:
-    return (not msg.is_error_frame and not msg.is_remote_frame and not msg.is_fd
-            and not msg.is_extended_id
-            and code.get(msg.arbitration_id, _INPUT) in (_CURRENTS, _STATUS))
+def _is_output(msg: can.Message, code: dict[int, int], matcher: FrameMatcher) -> bool:
+    """A recorded controller output of the contract (by frame key: 11-bit, 29-bit or J1939
+    by PGN)."""
+    if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
+        return False
+    key = matcher.key_of(msg.arbitration_id, msg.is_extended_id)
+    return key is not None and code.get(key, _INPUT) in (_CURRENTS, _STATUS)
 
 
 class _OriginSearch:
@@ -211,8 +215,9 @@ class _OriginSearch:
     """
 
     def __init__(self, code: dict[int, int], result: OfflineResult,
-                 line_of: Callable[[], int | None]) -> None:
+                 line_of: Callable[[], int | None], matcher: FrameMatcher) -> None:
         self.code = code
+        self.matcher = matcher
         self.result = result
         self.line_of = line_of
         self.buffered: list[can.Message] = []
@@ -238,7 +243,7 @@ class _OriginSearch:
             self.origin = self.first_s
 
     def _search(self, frames: Iterator[can.Message]) -> bool:
-        buffered, code, lines = self.buffered, self.code, self.lines
+        buffered, code, lines, matcher = self.buffered, self.code, self.lines, self.matcher
         latest = -math.inf
         self.searched = 0
         for msg in frames:
@@ -250,7 +255,7 @@ class _OriginSearch:
                 if self.first_s is None:
                     self.first_s = t
                 buffered.append(msg)
-                if _is_output(msg, code):
+                if _is_output(msg, code, matcher):
                     self.origin = t
                     return True
             else:
@@ -378,6 +383,7 @@ class _Walk:
         period_s, max_gap_s = context.period_s, context.max_gap_s
         tolerance = TIMESTAMP_TOLERANCE_S
         code_of = self.code.get
+        key_of = context.contract.matcher.key_of
         names = context.ids
         kinds, contract_frames = result.frames_by_kind, result.contract_frames
         rejections = result.rejections
@@ -429,9 +435,15 @@ class _Walk:
                     gap = False
                 if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
                     kinds[frame_kind(msg)] += 1
-                    continue
-                kinds["standard"] += 1
-                frame_id = msg.arbitration_id
+                    # A 29-bit frame of the contract (exact or J1939 by PGN) goes on.
+                    key = (key_of(msg.arbitration_id, True) if not (
+                        msg.is_error_frame or msg.is_remote_frame or msg.is_fd) else None)
+                    if key is None:
+                        continue
+                    frame_id = key
+                else:
+                    kinds["standard"] += 1
+                    frame_id = msg.arbitration_id
                 code = code_of(frame_id)
                 if code is None:
                     rejections["unknown_id"] += 1

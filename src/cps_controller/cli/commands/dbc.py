@@ -2,7 +2,8 @@
 
 ``dbc busload [--bitrate N] [--config FILE | --dbc FILE]`` prints the worst-case bus load per
 message and in total, and warns above 50 %. ``dbc check [--config FILE | --dbc FILE]`` resolves
-the signal roles and prints where each lives.
+the signal roles and prints where each lives. ``dbc suggest DBC`` proposes a ``[can.roles]``
+mapping from signal names, units, widths and cycle times (:mod:`cps_controller.canio.suggest`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,11 @@ def register(subparsers: Any) -> None:
     check = actions.add_parser("check", help="resolve the signal roles and print the mapping")
     _add_source(check)
     check.set_defaults(func=run_check)
+
+    suggest = actions.add_parser(
+        "suggest", help="propose a [can.roles] mapping for DBC (a commented starting config)")
+    suggest.add_argument("dbc", type=Path)
+    suggest.set_defaults(func=run_suggest)
 
 
 def _add_source(parser: argparse.ArgumentParser) -> None:
@@ -75,6 +81,7 @@ def run_busload(args: argparse.Namespace) -> int:
 
 def run_check(args: argparse.Namespace) -> int:
     from cps_controller.canio.contract import Contract, default_dbc_path
+    from cps_controller.canio.ids import describe_key
     from cps_controller.config import load_config
 
     if args.config is not None:
@@ -84,15 +91,23 @@ def run_check(args: argparse.Namespace) -> int:
     print(f"dbc: {contract.dbc_path}")
     print(f"{'role':<12} {'group':<9} {'message.signal':<34} {'unit':<6} {'range':<20} e2e")
     for binding in contract.bindings():
-        codec = contract.message(binding.group)
+        codec = next(c for c in contract.messages_of(binding.group) if c.name == binding.message)
         sig = binding.signal
         target = f"{binding.message}.{sig.name}"
         span = f"[{sig.low:g}, {sig.high:g}]"
         print(f"{binding.role:<12} {binding.group:<9} {target:<34} {sig.unit:<6} {span:<20} "
-              f"{'yes' if codec.e2e else 'no'}")
-    for group in contract.groups:
-        codec = contract.message(group)
+              f"{codec.e2e_kind}")
+    for key, (group, codec) in contract.messages_by_key().items():
         period = "event" if codec.cycle_time_s is None else f"{codec.cycle_time_s * 1e3:g} ms"
-        print(f"group {group:<9} {codec.name} id 0x{codec.frame_id:X} period {period} "
-              f"timeout {contract.timeouts_s[group] * 1e3:g} ms")
+        print(f"group {group:<9} {codec.name} id {describe_key(key)} period {period} "
+              f"timeout {contract.message_timeout_s(codec.name) * 1e3:g} ms "
+              f"e2e {codec.e2e_kind}")
+    return 0
+
+
+def run_suggest(args: argparse.Namespace) -> int:
+    from cps_controller.canio.contract import load_database
+    from cps_controller.canio.suggest import suggestion_text
+
+    print(suggestion_text(load_database(args.dbc), str(args.dbc)), end="")
     return 0
