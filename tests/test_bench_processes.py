@@ -40,6 +40,9 @@ SCENARIO = "compressive"
 BENCH_SET = [
     "timeouts.chamber_pressures_ms=1000", "timeouts.joystick_ms=1000",
     "runtime.safe_after_overruns=1000", "faults.plausibility_checks=false",
+    # a VM stall of the controller (up to ~200 ms seen) would otherwise be a stall fault: SAFE
+    # and the restart interlock, not the scenario's states (the stall test sets its own bound)
+    "runtime.stall_ms=1000",
 ]
 START_TIMEOUT_S = 20.0
 # compressive.toml: the 40 kN load is fully in from 2.5 s to 5.0 s, extending at 200 mm/s

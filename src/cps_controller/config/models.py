@@ -70,6 +70,10 @@ class CpsConfig(_Model):
                     f"dither.amplitude_ma = {self.dither.amplitude_ma} exceeds half the "
                     f"proportional range ({0.5 * span_ma:.0f} mA)"
                 )
+        if self.runtime.stall_ms < 2.0 * self.cycle.period_ms:
+            raise ValueError(
+                f"runtime.stall_ms = {self.runtime.stall_ms} must be at least two cycles "
+                f"({2.0 * self.cycle.period_ms:g} ms): a normal cycle's gap is up to one")
         if self.runtime.warm_up_us * 1e-3 >= self.cycle.period_ms:
             raise ValueError(
                 f"runtime.warm_up_us = {self.runtime.warm_up_us} must be shorter than one cycle "

@@ -91,6 +91,10 @@ class RuntimeConfig(_Model):
     cpu_affinity: list[int] = Field(default_factory=list)
     lock_memory: bool = True
     stats_interval_s: float = Field(default=10.0, gt=0, le=86_400)
+    # A gap this long since the last completed cycle is a stall (a frozen process): SAFE, and
+    # the frames queued meanwhile are stale (runtime/executor.py). Default 4 periods of 1.5 ms;
+    # at least 2 periods (CpsConfig checks).
+    stall_ms: float = Field(default=6.0, gt=0, le=60_000)
 
 
 class LoggingConfig(_Model):

@@ -34,7 +34,12 @@ class SensorStatus(IntEnum):
 
 
 class FaultFlag(IntFlag):
-    """Bits of ``CPS_Status.FaultFlags``; each fault has its own bit."""
+    """Fault bits; each fault has its own bit.
+
+    Bits 0..15 are ``CPS_Status.FaultFlags`` (16 bits, the status frame is full); the bits
+    from 16 up are the runtime's and the newer faults' (each also raises one of the low bits
+    the status frame shows, as its comment says).
+    """
 
     NONE = 0
     JOYSTICK_STALE = 1 << 0
@@ -64,6 +69,9 @@ class FaultFlag(IntFlag):
     # The ``plausibility_fault`` event names the check and the suspect valves
     HYDRAULIC_PLAUSIBILITY = 1 << 14
     CROSSOVER = 1 << 15  # both valves of one chamber open (bounded window)
+    # set by the runtime: the gap since the last completed cycle exceeded runtime.stall_ms
+    # (a frozen process, a VM stall): SAFE, always with RUNTIME_FAULT (the status frame's bit)
+    STALL = 1 << 16
 
 
 NAN = math.nan

@@ -34,6 +34,8 @@ class LoopSettings:
     stats_interval_ns: int
     stats_capacity: int
     warm_up_lead_ns: int = 0
+    stall_after_ns: int = 0
+    stall_hold_cycles: int = 1
 
     @classmethod
     def from_config(cls, cfg: CpsConfig) -> LoopSettings:
@@ -48,6 +50,9 @@ class LoopSettings:
             stats_interval_ns=stats_interval_ns,
             stats_capacity=capacity,
             warm_up_lead_ns=round(cfg.runtime.warm_up_us * 1e3),
+            stall_after_ns=round(cfg.runtime.stall_ms * 1e6),
+            # long enough that one CPS_Status frame shows the stall
+            stall_hold_cycles=math.ceil(cfg.can.status_period_ms * 1e6 / period_ns) + 1,
         )
 
 
@@ -62,6 +67,8 @@ def make_executor(cfg: CpsConfig, clock: Clock | None = None) -> CyclicExecutor:
         CycleStats(settings.stats_capacity),
         settings.stats_interval_ns,
         warm_up_lead_ns=settings.warm_up_lead_ns,
+        stall_after_ns=settings.stall_after_ns,
+        stall_hold_cycles=settings.stall_hold_cycles,
     )
 
 

@@ -9,6 +9,16 @@ the past are skipped (counted as missed), never caught up in a burst and never a
 drift. ``safe_after_overruns`` consecutive overruns raise :attr:`FaultFlag.RUNTIME_FAULT` in the
 tick's ``external_faults`` (the core goes SAFE); as many consecutive on-time cycles clear it.
 
+Stalls (``stall_after_ns`` > 0): a cycle that starts more than ``stall_after_ns`` after the
+previous cycle's body ended (the process was frozen: SIGSTOP, a VM stall, a debugger) is a
+*stall*, a fault of its own, whatever the overrun count says: one long stall is only one late
+start, so "N consecutive overruns" never sees it. The stall is counted
+(``ExecutorCounters.stalls``, the longest gap in ``max_stall_gap_ns``), the tick says so
+(``Tick.stall_gap_ns`` > 0 on the first cycle after it, for the service to log it and to treat
+the frames queued meanwhile as stale), and ``FaultFlag.STALL | FaultFlag.RUNTIME_FAULT`` are
+asserted for ``stall_hold_cycles`` cycles from that one (the core goes SAFE; the hold makes
+sure a status frame shows it). What happens after the hold is the core's restart interlock.
+
 Warm-up (optional, ``warm_up_lead_ns`` > 0 and a ``warm_up`` callable): the clock wakes
 ``warm_up_lead_ns`` before the deadline the way it wakes for a deadline (sleep, then spin), the
 warm-up runs once, and the clock spins on to the deadline. The service's warm-up rehearses the
@@ -36,6 +46,9 @@ from cps_controller.core.types import FaultFlag
 from cps_controller.runtime.clock import Clock
 from cps_controller.runtime.stats import CycleStats
 
+_RUNTIME_FAULT = int(FaultFlag.RUNTIME_FAULT)
+_STALL_FAULT = int(FaultFlag.STALL | FaultFlag.RUNTIME_FAULT)
+
 
 @dataclass(slots=True)
 class Tick:
@@ -48,7 +61,9 @@ class Tick:
         start_ns: when the body was entered, ns.
         lateness_ns: start minus deadline, ns (>= 0 on a real clock).
         time_s: deadline relative to the loop's origin, s (the grid time of this cycle).
-        external_faults: FaultFlag bits the runtime asserts this cycle (RUNTIME_FAULT).
+        external_faults: FaultFlag bits the runtime asserts this cycle (RUNTIME_FAULT, STALL).
+        stall_gap_ns: on the first cycle after a stall, the gap since the previous cycle's
+            body ended, ns; 0 otherwise.
     """
 
     slot: int = 0
@@ -58,6 +73,7 @@ class Tick:
     lateness_ns: int = 0
     time_s: float = 0.0
     external_faults: int = 0
+    stall_gap_ns: int = 0
 
 
 @dataclass(slots=True)
@@ -74,6 +90,8 @@ class ExecutorCounters:
     overrun_fault_raised: int = 0  # times FaultFlag.RUNTIME_FAULT was raised
     warm_ups: int = 0  # warm-ups run before a deadline
     warm_ups_skipped: int = 0  # warm-ups left out because the wake-up came too late
+    stalls: int = 0  # gaps since the last completed cycle longer than stall_after_ns
+    max_stall_gap_ns: int = 0  # the longest such gap
 
 
 CycleBody = Callable[[Tick], None]
@@ -99,6 +117,9 @@ class CyclicExecutor:
         on_interval: the once-per-interval hook (the structlog line), or None.
         warm_up_lead_ns: how long before each deadline a warm-up starts, ns, 0 (off) up to
             one period (exclusive).
+        stall_after_ns: a gap longer than this since the last completed cycle is a stall, ns;
+            0 = no stall detection, else at least one period.
+        stall_hold_cycles: cycles (>= 1) for which a stall asserts STALL | RUNTIME_FAULT.
     """
 
     def __init__(
@@ -111,6 +132,8 @@ class CyclicExecutor:
         stats_interval_ns: int,
         on_interval: IntervalHook | None = None,
         warm_up_lead_ns: int = 0,
+        stall_after_ns: int = 0,
+        stall_hold_cycles: int = 1,
     ) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns = {period_ns} must be > 0")
@@ -123,6 +146,12 @@ class CyclicExecutor:
         if not 0 <= warm_up_lead_ns < period_ns:
             raise ValueError(
                 f"warm_up_lead_ns = {warm_up_lead_ns} must be in 0..{period_ns - 1} (one period)")
+        if stall_after_ns and stall_after_ns < period_ns:
+            raise ValueError(
+                f"stall_after_ns = {stall_after_ns} must be 0 (off) or >= one period "
+                f"({period_ns})")
+        if stall_hold_cycles < 1:
+            raise ValueError(f"stall_hold_cycles = {stall_hold_cycles} must be >= 1")
         self.clock = clock
         self.period_ns = period_ns
         self.late_tolerance_ns = late_tolerance_ns
@@ -131,10 +160,18 @@ class CyclicExecutor:
         self.interval_slots = max(1, stats_interval_ns // period_ns)
         self.on_interval = on_interval
         self.warm_up_lead_ns = warm_up_lead_ns
+        self.stall_after_ns = stall_after_ns
+        self.stall_hold_cycles = stall_hold_cycles
+        self._stall_left = 0  # cycles for which the last stall's fault stays asserted
         self.counters = ExecutorCounters()
         self.tick = Tick()
         self.origin_ns = 0
         self._overrun_fault = False
+
+    @property
+    def stall_fault(self) -> bool:
+        """True while a stall's STALL | RUNTIME_FAULT is asserted."""
+        return self._stall_left > 0
 
     @property
     def overrun_fault(self) -> bool:
@@ -160,6 +197,8 @@ class CyclicExecutor:
         self.origin_ns = origin_ns = clock.now_ns()
         slot = 0
         next_interval_slot = self.interval_slots - 1
+        stall_after_ns = self.stall_after_ns
+        last_end_ns = -1  # when the previous cycle's body ended (-1: no cycle yet)
         while not should_stop():
             if max_cycles is not None and counters.cycles >= max_cycles:
                 break
@@ -187,11 +226,23 @@ class CyclicExecutor:
             tick.start_ns = start_ns
             tick.lateness_ns = lateness_ns
             tick.time_s = (deadline_ns - origin_ns) * 1e-9
-            tick.external_faults = FaultFlag.RUNTIME_FAULT if self._overrun_fault else 0
+            faults = _RUNTIME_FAULT if self._overrun_fault else 0
+            gap_ns = start_ns - last_end_ns
+            tick.stall_gap_ns = 0
+            if stall_after_ns and last_end_ns >= 0 and gap_ns > stall_after_ns:
+                tick.stall_gap_ns = gap_ns
+                counters.stalls += 1
+                if gap_ns > counters.max_stall_gap_ns:
+                    counters.max_stall_gap_ns = gap_ns
+                self._stall_left = self.stall_hold_cycles
+            if self._stall_left:
+                self._stall_left -= 1
+                faults |= _STALL_FAULT
+            tick.external_faults = faults
             cpu_start_ns = clock.cpu_ns()
             body(tick)
             cpu_ns = clock.cpu_ns() - cpu_start_ns
-            end_ns = clock.now_ns()
+            end_ns = last_end_ns = clock.now_ns()
             compute_ns = end_ns - start_ns
             if compute_ns > period_ns:
                 counters.long_computes += 1
@@ -206,7 +257,7 @@ class CyclicExecutor:
                 if self.on_interval is not None:
                     self.on_interval(stats, counters)
                 stats.clear()
-                end_ns = clock.now_ns()
+                end_ns = last_end_ns = clock.now_ns()
             # Re-align: run the next slot late if it is still within tolerance, otherwise skip
             # to the first slot whose deadline lies ahead.
             next_slot = slot + 1

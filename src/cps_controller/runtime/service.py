@@ -16,6 +16,15 @@ Faults inside the cycle never raise (a fault is a flag, a safe output and a coun
   that delay for as long as it fails; the core keeps stepping meanwhile.
 - an exception from the port or the core (a bug) is counted and logged, and the cycle sends
   zero currents (all valves closed: the seat valves hold the load).
+- a stall (the executor saw a gap since the last completed cycle beyond ``runtime.stall_ms``,
+  ``Tick.stall_gap_ns`` > 0) is logged (``stall_detected``) and its STALL | RUNTIME_FAULT bits
+  reach the core (SAFE). The frames that queued up during the gap are stale: received frames
+  carry no timestamp on the loop's clock (python-can stamps them on the wall clock of the
+  backend, and the remote backend when they are read), so their age cannot be judged, and a
+  frame read now would look fresh. So every frame drained from the stall on is dropped
+  (``stale_frames_dropped``) until a drain finds the queue empty (a drain below the cap):
+  the backlog, up to ``max_frames_per_cycle`` per cycle, is gone, and the inputs' ages run on
+  meanwhile. The restart after the stall is the core's restart interlock.
 
 On stop (SIGTERM/SIGINT via :meth:`ControllerService.request_stop`) the loop ends after the
 current cycle, and :meth:`ControllerService.shutdown` sends all-zero currents and a final status.
@@ -71,6 +80,7 @@ class ServiceCounters:
     cycle_errors: int = 0
     warm_up_errors: int = 0
     warm_up_steps_left_out: int = 0  # warm-ups whose core step would not have fitted
+    stale_frames_dropped: int = 0  # frames queued during a stall, dropped unread
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,6 +204,7 @@ class ControllerService(Generic[StateT]):
         self._last_cycle_error = ""
         self._shutdown_result: bool | None = None
         self._warm_step_ns = 0  # recent peak of the rehearsed core step's duration, ns
+        self._backlog = False  # frames queued during a stall are still being drained
         executor.on_interval = self._on_interval
 
     # --- life cycle -----------------------------------------------------------------------
@@ -219,7 +230,7 @@ class ControllerService(Generic[StateT]):
                 fields[f"input_{key}"] = value
         log.info("loop_stopped", reason=self.stop_reason or "max_cycles",
                  cycles=counters.cycles, overruns=counters.overruns,
-                 missed_slots=counters.missed_slots, **fields)
+                 missed_slots=counters.missed_slots, stalls=counters.stalls, **fields)
         return counters
 
     def shutdown(self) -> bool:
@@ -270,7 +281,11 @@ class ControllerService(Generic[StateT]):
         try:
             # drain
             frames = self._frames
+            if tick.stall_gap_ns:
+                self._stalled(tick)
             count = self._drain(frames)
+            if self._backlog:
+                count = self._drop_backlog(frames, count)
             t1 = clock.now_ns()
             phase_ns[0] = t1 - t0
             # decode
@@ -351,6 +366,24 @@ class ControllerService(Generic[StateT]):
             self.output_port.rehearse(result.outputs, self.executor.counters.overruns, time_s)
         except Exception:  # the real cycle meets (and logs) the same fault; count it here
             self.counters.warm_up_errors += 1
+
+    def _stalled(self, tick: Tick) -> None:
+        """The first cycle after a stall: log it; from now on the drained backlog is stale."""
+        self._backlog = True
+        counters = self.executor.counters
+        log.error("stall_detected", slot=tick.slot, gap_ms=tick.stall_gap_ns / 1e6,
+                  stall_ms=self.executor.stall_after_ns / 1e6, stalls=counters.stalls,
+                  missed_slots=counters.missed_slots)
+
+    def _drop_backlog(self, frames: list[can.Message | None], count: int) -> int:
+        """Drop the ``count`` drained frames as stale; the backlog ends with a drain below the
+        cap (the queue was found empty). Returns 0: nothing left to decode."""
+        for index in range(count):
+            frames[index] = None
+        self.counters.stale_frames_dropped += count
+        if count < len(frames):
+            self._backlog = False
+        return 0
 
     def _drain(self, frames: list[can.Message | None]) -> int:
         bus = self.bus
@@ -442,6 +475,7 @@ class ControllerService(Generic[StateT]):
             "warm_ups": counters.warm_ups,
             "warm_ups_skipped": counters.warm_ups_skipped,
             "overrun_fault": self.executor.overrun_fault,
+            "stalls": counters.stalls,
             "state": self.outputs.state.name,
             "fault_flags": int(self.outputs.fault_flags),
             "bus_up": self.bus is not None,
