@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import can
 from structlog.testing import capture_logs
+from tests.test_runtime_service import FakeBus, FakeController, FakeInputPort, FakeOutputPort
 
-from cps_controller.core.types import FaultFlag, Inputs, Outputs
+from cps_controller.core.types import FaultFlag, Outputs
 from cps_controller.runtime.clock import SimulatedClock
 from cps_controller.runtime.executor import CyclicExecutor, Tick
 from cps_controller.runtime.service import ControllerService, ServiceTiming
 from cps_controller.runtime.stats import CycleStats
-from tests.test_runtime_service import FakeBus, FakeController, FakeInputPort, FakeOutputPort
 
 PERIOD_NS = 1_500_000
 STALL_NS = 4 * PERIOD_NS
@@ -74,27 +74,17 @@ def test_a_stall_bound_shorter_than_a_period_is_refused() -> None:
         raise AssertionError("accepted a stall bound below one period")
 
 
-class _Port(FakeInputPort):
-    def snapshot(self, cycle: int, time_s: float) -> Inputs:
-        self.snapshots += 1
-        return Inputs(cycle=cycle, time_s=time_s)
-
-
 def test_frames_queued_during_a_stall_are_dropped_as_stale_and_the_core_goes_safe() -> None:
     """After a stall the backlog is dropped unread, logged, and SAFE comes from the stall bits."""
     clock = SimulatedClock()
     bus = FakeBus()
     executor = make_executor(clock, hold=2)
     controller = FakeController(clock)
-    port = _Port()
+    port = FakeInputPort()
     service = ControllerService(executor, controller, port, FakeOutputPort(), lambda: FakeBus(),
                                 bus, ServiceTiming(max_frames_per_cycle=8))
 
     queued = 0
-
-    class Filler:
-        """Queues 20 joystick frames while the clock is frozen (the stall)."""
-
     real_sleep = clock.sleep_until_ns
 
     def sleep_until_ns(deadline_ns: int) -> None:
