@@ -29,7 +29,9 @@ def paper_config_data() -> dict[str, Any]:
     """A minimal parameter dictionary with the paper's Table A1a values (ideal valves).
 
     The valve currents are not in Table A1a: 500 mA opening current (the paper's Fig. 7b) and
-    1600 mA I_max, as in config/paper_simulation.toml and tests/test_core_support.py."""
+    1600 mA I_max, as in config/paper_simulation.toml and tests/test_core_support.py.
+    The restart interlock is one cycle (``restart_neutral_ms = 0``): the core tests script
+    short sequences of cycles; tests/test_core_restart.py tests the configured time."""
     return {
         "name": "paper_table_a1a_test",
         "cylinder": {
@@ -50,6 +52,7 @@ def paper_config_data() -> dict[str, Any]:
         "supply": {"supply_pressure_bar": 200.0, "tank_pressure_bar": 20.0},
         "joystick": {"max_velocity_mm_s": 200.0},
         "plant": {"mass_kg": 50.0, "viscous_damping_ns_mm": 1.0, "bulk_modulus_bar": 12000.0},
+        "faults": {"restart_neutral_ms": 0.0},
     }
 
 

@@ -128,11 +128,11 @@ class Bench:
                                     "--channel", self.url, "--rt", "--report", str(report),
                                     *sets, *extra], "plant_ready")
 
-    def controller(self) -> Proc:
+    def controller(self, *extra: str) -> Proc:
         sets = [a for s in BENCH_SET for a in ("--set", s)]
         return self.start("controller", ["run", "--config", "config/paper_simulation.toml",
                                          "--interface", "remote", "--channel", self.url,
-                                         "--set", "runtime.stats_interval_s=1", *sets],
+                                         "--set", "runtime.stats_interval_s=1", *sets, *extra],
                           "loop_started")
 
     def stop_all(self) -> None:
@@ -294,3 +294,52 @@ def test_sigterm_sends_zero_currents_before_the_controller_exits(
     assert moved_m < 1e-3
     events = [e["event"] for e in controller.events()]
     assert "zero_currents_sent" in events
+
+
+# The stall test: SIGSTOP of the controller for FREEZE_S while extending under the full load,
+# the lever held deflected until 3.2 s (then ramped to neutral by 3.5 s, retracting from 3.9 s).
+FREEZE_AT_S = 2.4
+FREEZE_S = 0.4
+LEVER_DEFLECTED_UNTIL_S = 3.2
+RETRACT_FROM_S = 3.9
+
+
+def test_sigstop_of_the_controller_is_a_stall_and_the_motion_does_not_restart_by_itself(
+        bench: Bench, tmp_path: Path) -> None:
+    """SIGSTOP of the controller for 0.4 s mid-motion, then SIGCONT: it logs stall_detected
+    with the gap, goes SAFE, and no valve opens while the lever stays deflected; the drive
+    moves again only after the lever has been neutral with enable held (the retraction)."""
+    report_path = tmp_path / "plant.json"
+    bench.hub()
+    plant = bench.plant(report_path, "--duration", str(END_S))
+    controller = bench.controller("--set", "runtime.stall_ms=100")
+    plant.wait_for("scenario_started")
+    time.sleep(FREEZE_AT_S)
+    controller.popen.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(FREEZE_S)
+    finally:
+        controller.popen.send_signal(signal.SIGCONT)
+    assert wait_exit(plant, 30) == 0
+    controller.wait_for("stall_detected")
+    # the freeze is the longest gap (a VM stall beyond 100 ms may have been one more stall)
+    gaps = [e["gap_ms"] for e in controller.events() if e.get("event") == "stall_detected"]
+    assert max(gaps) >= 0.5 * FREEZE_S * 1e3, gaps
+    report = json.loads(report_path.read_text())
+
+    states = report["states"]
+    safe_at = [t for t, state in states if state == "SAFE"]
+    assert safe_at, states
+    t_safe = safe_at[0]
+    assert t_safe < LEVER_DEFLECTED_UNTIL_S, (t_safe, states)  # the check below is not empty
+    columns = report["sample_columns"]
+    t_col = columns.index("t_s")
+    current_cols = [columns.index(c) for c in ("pa_ma", "at_ma", "pb_ma", "bt_ma")]
+    deflected = [row for row in report["samples"]
+                 if t_safe <= row[t_col] <= LEVER_DEFLECTED_UNTIL_S]
+    assert deflected
+    opened = [row for row in deflected if any(row[c] > 0.0 for c in current_cols)]
+    assert not opened, opened[:5]
+    moving_after = [t for t, state in states
+                    if t > RETRACT_FROM_S and state not in ("O", "SAFE")]
+    assert moving_after, states

@@ -123,7 +123,8 @@ def test_latched_exit_waits_for_neutral_and_enable_repress() -> None:
     ctrl = make_controller(cfg(faults={"exit": "latched", "recovery_cycles": 2}))
     seq = latched_sequence()
     seq.append(good_inputs(10, 0.0, 10e3, enable=False))  # release
-    seq.append(good_inputs(11, 50.0, 10e3, enable=True))  # pressed while deflected: not neutral
+    # pressed while deflected: the release armed the restart interlock, nothing moves
+    seq.append(good_inputs(11, 50.0, 10e3, enable=True))
     seq.append(good_inputs(12, 0.0, 10e3, enable=False))
     seq.append(good_inputs(13, 0.0, 10e3, enable=True))  # neutral re-press: clears
     seq.append(good_inputs(14, 50.0, 10e3))
@@ -131,7 +132,8 @@ def test_latched_exit_waits_for_neutral_and_enable_repress() -> None:
     states = [r.outputs.state for r in results]
     assert states[:10] == [S.FALLBACK] * 10
     assert all(r.outputs.fault_flags & FaultFlag.LATCHED for r in results[:13])
-    assert states[10] is S.O and states[11] is S.FALLBACK
+    assert states[10] is S.O and states[11] is S.O
+    assert results[11].outputs.currents_ma() == (0.0, 0.0, 0.0, 0.0)
     assert not results[13].outputs.fault_flags & FaultFlag.LATCHED
     assert states[14] is S.I_R
 

@@ -62,10 +62,13 @@ def make_config(**sections: dict[str, Any]) -> CpsConfig:
     frozen-reading detector and the hydraulic plausibility checks (:data:`CHECKS_ON` turns them
     back on): most tests feed constant, physically inconsistent readings in single-cycle steps
     (tests/test_core_plausibility.py tests them, the lockstep tests run them as shipped).
+    The restart interlock needs one cycle of neutral with enable (``restart_neutral_ms = 0``)
+    unless a test asks for more (tests/test_core_restart.py tests the configured time).
     """
     data = copy.deepcopy(TABLE_A1A)
     faults = data.setdefault("faults", {})
     faults.setdefault("neutral_at_start", False)
+    faults.setdefault("restart_neutral_ms", 0.0)
     faults.update(CHECKS_OFF)
     for name, values in sections.items():
         data.setdefault(name, {}).update(values)

@@ -118,15 +118,20 @@ def test_joystick_released_closes_all_valves_within_one_joystick_period() -> Non
     assert_safe(result)
 
 
-def test_a_joystick_dropout_stops_the_drive_until_frames_return() -> None:
-    """drop:joystick for 100 ms: stale -> O within timeout + 1 cycle of the last frame, and the
-    drive moves again once fresh frames arrive (auto exit, enable still held)."""
+def test_a_joystick_dropout_stops_the_drive_and_the_restart_interlock_holds_it() -> None:
+    """drop:joystick for 100 ms: stale -> O within timeout + 1 cycle of the last frame; when
+    fresh frames return with the lever still deflected nothing moves again (restart
+    interlock, LATCHED): the drive restarts only after neutral with enable held."""
     result = run(f"drop:joystick@{T_FAULT_S}+0.1")
     last_s = last_frame_before(result, "joystick", T_FAULT_S + 0.05)
     closed = first_cycle(result, all_closed(result), last_s)
     assert 0 <= closed <= index_at(result, last_s + result.cfg.timeouts.joystick_s) + 1
     moving = first_cycle(result, in_state(result, S.I_R, S.I_F, S.IV), T_FAULT_S + 0.1)
-    assert moving >= 0
+    assert moving == -1
+    latched = has_flag(result, FaultFlag.LATCHED)
+    after = index_at(result, T_FAULT_S + 0.15)
+    assert all(all_closed(result)(k) and latched(k)
+               for k in range(after, len(result.series["t_s"])))
     assert_safe(result)
 
 

@@ -273,6 +273,12 @@ class FaultsConfig(_Model):
         default=True,
         description="after power-up, stay in O until a valid joystick frame shows neutral",
     )
+    restart_neutral_ms: float = Field(
+        default=100.0, ge=0, le=10_000,
+        description="restart interlock: after any stop that closed the valves (SAFE, joystick "
+        "stale or invalid, enable released, a stall or bus fault) no valve opens until fresh, "
+        "valid joystick frames have shown neutral with enable held for this long",
+    )
     chamber_e2e_fault_frames: int = Field(
         default=3, ge=1, le=1000,
         description="consecutive rejected chamber frames that mark both chamber sensors faulty",

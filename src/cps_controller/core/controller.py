@@ -18,10 +18,18 @@ reads and returns, and lives in the module named:
    force bands at this cycle's supply;
 4. transitions (:meth:`Controller._transitions_stage`, transitions.py): the state. SAFE
    (external fault, chamber fault with policy "safe", hydraulic plausibility) > O (joystick
-   stale, invalid or not enabled, the restart lock after a SAFE, or the first chamber frame
-   still awaited: all valves closed) > FALLBACK (chamber fault, policy "fallback") > the
-   Table 1 state chosen by transition management. A reversal of the valve pattern (also into,
-   out of or within FALLBACK) passes one cycle with all four valves closed;
+   stale, invalid or not enabled, the restart interlock, or the first chamber frame still
+   awaited: all valves closed) > FALLBACK (chamber fault, policy "fallback") > the Table 1
+   state chosen by transition management. A reversal of the valve pattern (also into, out of
+   or within FALLBACK) passes one cycle with all four valves closed.
+   The restart interlock (ISO 13849-1, 5.2.3: no unexpected restart): every stop that closed
+   the valves - SAFE (whatever caused it: a stall, a bus error, overruns, a fault), the
+   joystick stale or invalid, enable released - arms it, and while it is armed no valve opens
+   (state O, flag LATCHED) until fresh, valid joystick frames have shown neutral *with enable
+   held* for ``restart_neutral_cycles`` consecutive cycles. Enable pressed with the lever
+   deflected never moves; an old frame that reappears after a release (its counter may well
+   pass) cannot move either, because the release armed the interlock. Power-up arms it too
+   (``faults.neutral_at_start``);
 5. metering (currents.py, metering.py): the four currents of that state: fully open valves
    I_max, the metering valve by the characteristic's inverse with ramp-in, the coupled edges of
    Eqs. 4-5 in FALLBACK, 0 mA for closed. A supply-side metering valve without pressure drop
@@ -125,6 +133,7 @@ class Controller:
         self._exit_latched = params.fault_exit is FaultExit.LATCHED
         self._recovery_cycles = params.recovery_cycles
         self._neutral_at_start = params.neutral_at_start
+        self._restart_cycles = params.restart_neutral_cycles
         self._policy_safe = params.chamber_sensor_policy is SensorFaultPolicy.SAFE
         self._v_fallback = params.fallback_max_velocity_m_s
         self._transitions = TransitionManager(params, characteristic)
@@ -163,12 +172,13 @@ class Controller:
         return self._plaus
 
     def initial_state(self) -> CoreState:
-        """Standstill, all valves closed, no fault memory, restart lock set.
+        """Standstill, all valves closed, no fault memory, restart interlock armed.
 
-        The lock means a controller that powers up (or is restarted by systemd) while the
-        joystick is deflected does not move the drive: it waits in O, flagging LATCHED, until a
-        valid joystick frame shows neutral - the usual machine-safety rule for start-up
-        (``faults.neutral_at_start``, on by default).
+        The interlock means a controller that powers up (or is restarted by systemd) while the
+        joystick is deflected does not move the drive: it waits in O, flagging LATCHED, until
+        valid joystick frames have shown neutral with enable held for ``restart_neutral_ms`` -
+        the usual machine-safety rule for start-up (``faults.neutral_at_start``, on by
+        default).
         """
         return CoreState(restart_lock=self._neutral_at_start)
 
@@ -202,7 +212,7 @@ class Controller:
         # 4. transitions
         safe = (external_active or external_latched or (sensor_fault and self._policy_safe)
                 or latched)
-        new, v_d, direction, restart_lock, mode_flags = self._transitions_stage(
+        new, v_d, direction, restart_lock, neutral_run, mode_flags = self._transitions_stage(
             state, v_cmd, enable_now, neutral, awaiting, sensor_fault, safe, latched, force, bands)
         # 5. metering
         if direction == 0:
@@ -250,6 +260,7 @@ class Controller:
             xo_a, xo_a_left, xo_b, xo_b_left, e2e_run, restart_lock, direction,
             h_a1, h_a2, h_b1, h_b2, fz_a_vd, fz_a_state, fz_a_run, fz_b_vd, fz_b_state, fz_b_run,
             valve_run, against_m, error_m, v_ref + self._lag_gain * (v_d - v_ref), latched,
+            neutral_run,
         ))  # fmt: skip
         result: StepResult = _new_tuple(StepResult, (next_state, outputs, events))
         return result
@@ -373,27 +384,39 @@ class Controller:
         latched: bool,
         force: float,
         bands: ForceBands,
-    ) -> tuple[ControlState, float, int, bool, int]:
+    ) -> tuple[ControlState, float, int, bool, int, int]:
         """Stage 4, transitions: this cycle's state and the direction of its valve pattern.
 
-        Reads last cycle's state, dwell, direction, metering verdicts and restart lock from
-        ``state``, this cycle's v_d (m/s), enable, neutral, the start-up wait, the fault modes
-        (``safe``: SAFE is due; ``latched``: by hydraulic plausibility), F (N) and the bands.
-        Returns (state, v_d in m/s as reported and metered, direction +1 / -1 / 0 (every valve
-        closed), the restart lock, LATCHED / HYDRAULIC_PLAUSIBILITY bits).
+        Reads last cycle's state, dwell, direction, metering verdicts, restart interlock and
+        its run of neutral cycles from ``state``, this cycle's v_d (m/s), enable (usable and
+        pressed), neutral, the start-up wait, the fault modes (``safe``: SAFE is due;
+        ``latched``: by hydraulic plausibility), F (N) and the bands. Returns (state, v_d in
+        m/s as reported and metered, direction +1 / -1 / 0 (every valve closed), the restart
+        interlock, its run of neutral cycles, LATCHED / HYDRAULIC_PLAUSIBILITY bits).
         """
         if safe:
-            return STATE_SAFE, 0.0, 0, True, HYDRAULIC_PLAUSIBILITY | LATCHED if latched else 0
+            return (STATE_SAFE, 0.0, 0, True, 0,
+                    HYDRAULIC_PLAUSIBILITY | LATCHED if latched else 0)
         flags = 0
         restart_lock = state.restart_lock
+        neutral_run = 0
         if restart_lock:
-            # After a SAFE nothing moves until the operator has let go of the joystick.
-            if neutral:
-                restart_lock = False
+            # Nothing moves until the operator has held enable with the lever in neutral for
+            # restart_neutral_cycles: a deflection or a release starts the count again. LATCHED
+            # says the interlock holds against the operator (deflected, released, no usable
+            # frame), not while the count of a neutral, enabled joystick runs.
+            if enable_now and neutral:
+                neutral_run = state.neutral_run + 1
+                if neutral_run >= self._restart_cycles:
+                    restart_lock = False
+                    neutral_run = 0
             else:
                 flags = LATCHED
-        if restart_lock or not enable_now or awaiting:
-            return STATE_O, v_cmd, 0, restart_lock, flags
+        if not enable_now:
+            # a stop that closes the valves (released, stale or invalid joystick) arms it
+            return STATE_O, v_cmd, 0, True, 0, flags
+        if restart_lock or awaiting:
+            return STATE_O, v_cmd, 0, restart_lock, neutral_run, flags
         if sensor_fault:
             v_d = max(-self._v_fallback, min(self._v_fallback, v_cmd))
             direction = 0
@@ -401,7 +424,7 @@ class Controller:
                 direction = 1 if v_d > 0.0 else -1
                 if state.direction == -direction:
                     direction = 0  # reversal: one cycle with every valve closed
-            return STATE_FALLBACK, v_d, direction, restart_lock, flags
+            return STATE_FALLBACK, v_d, direction, restart_lock, 0, flags
         previous = state.state
         normal_prev = previous if _NORMAL[previous] else STATE_O
         new = self._transitions.select(
@@ -417,8 +440,8 @@ class Controller:
         if direction != 0 and state.direction == -direction:
             # A reversal the state machine could not see (out of FALLBACK): one cycle of O
             # with every valve closed, as between Table 1 states.
-            return STATE_O, v_cmd, 0, restart_lock, flags
-        return new, v_cmd, direction, restart_lock, flags
+            return STATE_O, v_cmd, 0, restart_lock, 0, flags
+        return new, v_cmd, direction, restart_lock, 0, flags
 
     def _events(
         self,

@@ -11,9 +11,10 @@ readings (a cycle with a rejected frame is not one) and an external fault as soo
 clears it. With ``"latched"`` both stay (flag LATCHED) until the cause is gone (for a chamber
 fault: ``recovery_cycles`` clean readings) *and* the operator presses enable again (a rising
 edge on a fresh, valid joystick frame) with the joystick neutral.
-After any SAFE, whatever the exit mode, the controller also keeps the drive in O (flag LATCHED)
-until the joystick is seen in neutral: a cleared fault never restarts a deflected joystick's
-motion by itself (the transitions stage of controller.py).
+After any SAFE, whatever the exit mode, the restart interlock keeps the drive in O (flag
+LATCHED) until the joystick has been seen in neutral with enable held for
+``restart_neutral_ms``: a cleared fault never restarts a deflected joystick's motion by itself
+(the transitions stage of controller.py).
 """
 
 from __future__ import annotations

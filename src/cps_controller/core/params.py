@@ -115,6 +115,9 @@ class CoreParams:
     fallback_beta: float  #: xi_PB = beta xi_AT retracting (Eq. 5), (0, 10]
     fallback_max_velocity_m_s: float  #: |v_d| limit in FALLBACK, > 0
     neutral_at_start: bool  #: after power-up, O until a valid frame shows the joystick neutral
+    #: restart interlock: cycles (at least restart_neutral_ms, >= 1) of neutral with enable held
+    #: on fresh, valid frames before a valve may open after a stop (core/controller.py)
+    restart_neutral_cycles: int
 
     # --- hydraulic plausibility (core/plausibility.py) ---
     plausibility_checks: bool  #: valve-line and motion checks on

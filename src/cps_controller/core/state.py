@@ -34,7 +34,7 @@ class CoreState(NamedTuple):
     crossover_valve_b: int = -1
     crossover_left_b: int = 0
     chamber_e2e_run: int = 0  # consecutive cycles with a rejected chamber frame (saturating)
-    restart_lock: bool = False  # after SAFE: held in O until the joystick is seen neutral
+    restart_lock: bool = False  # restart interlock: held in O until neutral + enable long enough
     direction: int = 0  # valve pattern of the last cycle: +1 extending, -1 retracting, 0 none
     # spike filter: the two previous in-range chamber readings (Pa, NaN: none yet)
     hist_a1_pa: float = math.nan
@@ -55,6 +55,7 @@ class CoreState(NamedTuple):
     error_m: float = 0.0  # travel beyond the tolerated speed error, m
     velocity_ref_m_s: float = 0.0  # v_d through the valves' first-order lag t_V
     plausibility_latched: bool = False  # HYDRAULIC_PLAUSIBILITY: SAFE until joystick neutral
+    neutral_run: int = 0  # restart interlock: consecutive cycles of neutral with enable held
 
 
 class StepResult(NamedTuple):

@@ -81,6 +81,8 @@ def core_params(cfg: CpsConfig) -> CoreParams:
         fallback_beta=f.fallback_beta,
         fallback_max_velocity_m_s=f.fallback_max_velocity_mm_s * MM_TO_M,
         neutral_at_start=f.neutral_at_start,
+        restart_neutral_cycles=max(1, period.cycles(f.restart_neutral_ms * MS_TO_S,
+                                                    "at_least")),
         plausibility_checks=f.plausibility_checks,
         plausibility_settle_cycles=period.cycles(
             f.plausibility_settle_t_v * valves.response_time_s, "at_least"),
