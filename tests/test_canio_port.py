@@ -214,3 +214,17 @@ def test_frame_deepcopy_is_complete_and_independent() -> None:
     assert clone.equals(original, timestamp_delta=0.0)
     clone.data[0] ^= 0xFF
     assert original.data[0] == 0
+
+
+def test_a_repeated_counter_is_counted_but_not_flagged_and_the_age_runs_on(
+    port: InputPort, contract: Contract
+) -> None:
+    """The same chamber frame twice: repeated_counter counts it, the snapshot has no
+    chamber_e2e_error, and the age is that of the first (accepted) frame."""
+    frame = contract.sender("chamber").frame(CHAMBER)
+    port.feed(frame, 1.000)
+    port.feed(frame, 1.0015)  # repeated: no new data
+    inputs = port.snapshot(1, 1.003)
+    assert port.counters.repeated_counter == 1
+    assert not inputs.chamber_e2e_error
+    assert inputs.chamber_age_s == pytest.approx(0.003)

@@ -339,7 +339,8 @@ def test_a_single_chamber_frame_with_a_bad_crc_is_flagged_but_not_a_sensor_fault
     assert_safe(result)
 
 
-@pytest.mark.parametrize("spec", ["e2e:chamber:bad_crc", "e2e:chamber:repeat"])
+# (a repeated counter is no rejection: test_chamber_frames_that_only_repeat_go_stale_...)
+@pytest.mark.parametrize("spec", ["e2e:chamber:bad_crc"])
 def test_consecutive_rejected_chamber_frames_enter_fallback_after_the_configured_count(
         spec: str) -> None:
     """Chamber frames rejected for 30 ms: FALLBACK (both sensors faulty) exactly in the cycle of
@@ -540,4 +541,28 @@ def test_a_supply_collapse_with_a_fixed_supply_is_caught_by_the_valve_line() -> 
     x = result.series["x_mm"][index_at(result, T_FAULT_S):]
     assert max(x) - x[-1] < 10.0
     assert abs(result.series["v_mm_s"][-1]) < 1.0
+    assert_safe(result)
+
+
+def test_one_repeated_chamber_counter_is_no_new_data_and_no_fault() -> None:
+    """e2e:chamber:repeat: counted as repeated_counter, but no CHAMBER_E2E flag and no FALLBACK:
+    a repeated alive counter is no new data (AUTOSAR E2E "repeated"), not a corrupted frame."""
+    result = run(f"e2e:chamber:repeat@{T_FAULT_S}")
+    assert result.summary["controller_rx"]["repeated_counter"] == 1
+    assert first_cycle(result, has_flag(result, FaultFlag.CHAMBER_E2E)) == -1
+    assert first_cycle(result, in_state(result, S.FALLBACK, S.SAFE, S.O)) == -1
+    assert_safe(result)
+
+
+def test_chamber_frames_that_only_repeat_go_stale_and_enter_the_fault_policy() -> None:
+    """e2e:chamber:repeat for 50 ms: every frame repeats the last counter, the value's age runs
+    on, and CHAMBER_STALE (then FALLBACK) follows within the chamber timeout + 1 cycle."""
+    window_s = 0.05
+    result = run(f"e2e:chamber:repeat@{T_FAULT_S}+{window_s}")
+    assert result.summary["controller_rx"]["repeated_counter"] >= cycles(result, window_s) - 1
+    assert first_cycle(result, has_flag(result, FaultFlag.CHAMBER_E2E)) == -1
+    stale = first_cycle(result, has_flag(result, FaultFlag.CHAMBER_STALE))
+    last_s = last_frame_before(result, "chamber", T_FAULT_S + 1e-6)
+    assert 0 <= stale <= index_at(result, last_s + result.cfg.timeouts.chamber_pressures_s) + 1
+    assert int(result.series["state"][stale]) == S.FALLBACK
     assert_safe(result)

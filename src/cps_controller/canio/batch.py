@@ -332,7 +332,8 @@ class BatchFeed:
                 picks = np.searchsorted(fed[index[accepted]], positions, "right").tolist()
                 values_of.append([values[i] for i in picks])
                 times_of.append([times[i] for i in picks])
-                flags[fed[index[~accepted]]] = True
+                # a repeated counter is no new data, not a rejection to flag (port.feed)
+                flags[fed[index[~accepted & (verdicts.codes != REPEATED_COUNTER)]]] = True
                 self._carried[slot] = (values[-1], times[-1])
             self._pending[slot] = bool(flags[n_cycles])
             flags_of.append(flags)

@@ -3,7 +3,9 @@
 The shell drains the bus and calls :meth:`InputPort.feed` for every frame with its own clock
 (log timestamp in replay, simulated time in lockstep, monotonic clock live), then
 :meth:`InputPort.snapshot` once per cycle. Nothing here raises on bad input: a bad frame is a
-counter and an ``*_e2e_error`` flag in the next snapshot. All methods are real-time safe.
+counter and an ``*_e2e_error`` flag in the next snapshot, except a repeated alive counter: no
+new data, counted (``repeated_counter``) but not flagged, the age of the last accepted frame runs
+on. All methods are real-time safe.
 
 The batch-feed hook (the offline replay of long logs): frames checked and decoded outside the
 port, many at a time, by :class:`cps_controller.canio.batch.BatchFeed` (the receivers' checks
@@ -145,7 +147,11 @@ class InputPort:
         if type(result) is Rejected:
             reason = result.reason.value
             setattr(counters, reason, getattr(counters, reason) + 1)
-            self._rejected_since[slot] = True
+            # A repeated alive counter is no new data (AUTOSAR E2E "repeated"), not a fault:
+            # counted, the value and its age stay those of the last accepted frame, so only
+            # staleness can make it a fault.
+            if result.reason is not _REPEATED:
+                self._rejected_since[slot] = True
         else:
             counters.accepted[group] += 1
             self._latest[slot] = result  # type: ignore[assignment]  # not a Rejected here
@@ -293,6 +299,7 @@ class InputPort:
 
 
 _NAN = math.nan
+_REPEATED = RejectReason.REPEATED_COUNTER
 _MM_TO_M = 1e-3
 _NOT_AVAILABLE = int(SensorStatus.NOT_AVAILABLE)
 _new_tuple = tuple.__new__
