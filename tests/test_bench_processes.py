@@ -43,6 +43,9 @@ BENCH_SET = [
     # a VM stall of the controller (up to ~200 ms seen) would otherwise be a stall fault: SAFE
     # and the restart interlock, not the scenario's states (the stall test sets its own bound)
     "runtime.stall_ms=1000",
+    # each of these weakens a protection (config/safety.py): acknowledged, as run requires
+    'unsafe.acknowledge=["timeouts.chamber_pressures_ms", "timeouts.joystick_ms", '
+    '"runtime.safe_after_overruns", "faults.plausibility_checks", "runtime.stall_ms"]',
 ]
 START_TIMEOUT_S = 20.0
 # compressive.toml: the 40 kN load is fully in from 2.5 s to 5.0 s, extending at 200 mm/s

@@ -48,6 +48,11 @@ QUANTILES = (("median", 0.5), ("p99", 0.99), ("p99.9", 0.999))
 BENCH_SET = [
     "timeouts.chamber_pressures_ms=1000", "timeouts.joystick_ms=1000",
     "runtime.safe_after_overruns=1000", "faults.plausibility_checks=false",
+    # a VM stall is otherwise a stall fault (SAFE, restart interlock)
+    "runtime.stall_ms=1000",
+    # each of these weakens a protection (config/safety.py): acknowledged, as run requires
+    'unsafe.acknowledge=["timeouts.chamber_pressures_ms", "timeouts.joystick_ms", '
+    '"runtime.safe_after_overruns", "faults.plausibility_checks", "runtime.stall_ms"]',
 ]
 #: A cycle's frames when nothing is late: chamber and position every cycle, joystick and
 #: supply every 10 ms (one cycle may catch both); more means a backlog after a stall.

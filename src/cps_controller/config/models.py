@@ -29,6 +29,7 @@ from cps_controller.config.shell import (
     LoggingConfig,
     PlantConfig,
     RuntimeConfig,
+    UnsafeConfig,
 )
 
 
@@ -50,6 +51,7 @@ class CpsConfig(_Model):
     cycle: CycleConfig = Field(default_factory=CycleConfig)
     runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
     logging: LoggingConfig = Field(default_factory=LoggingConfig)
+    unsafe: UnsafeConfig = Field(default_factory=UnsafeConfig)
     plant: PlantConfig | None = None
     base_dir: Path = Field(default=Path("."), exclude=True, description="set by the loader")
 

@@ -10,6 +10,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from cps_controller.config.control import _Model
+from cps_controller.config.safety import check_acknowledgements
 from cps_controller.units import BAR_TO_PA
 
 
@@ -128,3 +129,15 @@ class PlantConfig(_Model):
     def bulk_modulus_pa(self) -> float:
         return self.bulk_modulus_bar * BAR_TO_PA
 
+
+
+class UnsafeConfig(_Model):
+    """``[unsafe]``: the settings of this file that weaken a safety function, acknowledged by
+    name (config/safety.py lists them and the protection each loses)."""
+
+    acknowledge: list[str] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _known(self) -> UnsafeConfig:
+        check_acknowledgements(self.acknowledge)
+        return self

@@ -61,8 +61,10 @@ def derived_values(cfg: CpsConfig) -> dict[str, Any]:
 
 def run_check(args: argparse.Namespace) -> int:
     from cps_controller.config import load_config
+    from cps_controller.config.safety import require_acknowledged, weakenings
 
     cfg = load_config(args.file, args.overrides)
+    require_acknowledged(cfg, str(args.file))  # exit 2, naming what protection is lost
     resolved = cfg.model_dump(mode="json")
     derived = derived_values(cfg)
     if args.json:
@@ -70,6 +72,8 @@ def run_check(args: argparse.Namespace) -> int:
                          indent=2))
         return 0
     print(f"{args.file}: valid ({cfg.name})")
+    for weakening in weakenings(cfg):
+        print(f"  acknowledged unsafe: {weakening.describe()}")
     for section, values in resolved.items():
         if isinstance(values, dict):
             print(f"[{section}]")

@@ -57,10 +57,12 @@ def dump_timing(path: Path, stats: CycleStats) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from cps_controller.config import load_config
+    from cps_controller.config.safety import require_acknowledged
     from cps_controller.runtime.build import build_service
     from cps_controller.runtime.rtsetup import RealtimeSession
 
     cfg = with_bus(load_config(args.config, args.overrides), args.interface, args.channel)
+    require_acknowledged(cfg, str(args.config))  # a weakened protection: exit 2, named
     configure_from_config(cfg.logging.level, cfg.logging.format, args.log_level, args.log_format)
     service = build_service(cfg)  # raises CpsError before any cycle: exit 2 via the CLI
     log.info("controller_ready", config=str(args.config), name=cfg.name,

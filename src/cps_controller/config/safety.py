@@ -1,0 +1,130 @@
+"""Settings that weaken a safety function, and their explicit acknowledgement (``[unsafe]``).
+
+Some valid values switch a protection off or stretch it so far that it no longer protects:
+E2E off, a joystick time-out of seconds, a counter jump of 14, no power-up neutral lock, no
+hydraulic plausibility, SAFE only after a million overruns, a 1 s cycle. A parameter file that
+uses one must name it in its ``[unsafe]`` table::
+
+    [unsafe]
+    acknowledge = ["timeouts.joystick_ms", "faults.plausibility_checks"]
+
+``config check`` and ``run`` refuse (exit 2) a configuration with a weakening that is not
+acknowledged, and say what protection is lost (:func:`require_acknowledged`); an
+acknowledgement of a key that is not a known weakening is a configuration error too (a typo
+must not silently acknowledge nothing). Simulation and replay do not refuse: they run what they
+are given, and a lockstep run has no machine attached. Each rule is the key, the limit beyond
+which it weakens, and the protection lost; the limits are a few times the defaults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from cps_controller.errors import ConfigError
+
+if TYPE_CHECKING:
+    from cps_controller.config.models import CpsConfig
+
+__all__ = ["RULES", "Weakening", "require_acknowledged", "unacknowledged", "weakenings"]
+
+
+@dataclass(frozen=True, slots=True)
+class Rule:
+    """One setting that weakens a protection: ``weak(value)`` says whether it does."""
+
+    key: str  # dotted path in the parameter file
+    limit: str  # the safe side, as shown to the engineer
+    lost: str  # what protection is lost
+    weak: Callable[[Any], bool]
+
+
+@dataclass(frozen=True, slots=True)
+class Weakening:
+    """A setting of one configuration that weakens a protection."""
+
+    key: str
+    value: object
+    limit: str
+    lost: str
+
+    def describe(self) -> str:
+        return f"{self.key} = {self.value!r} (safe: {self.limit}): {self.lost}"
+
+
+RULES: tuple[Rule, ...] = (
+    Rule("e2e.enabled", "true", "no CRC or alive-counter check: a corrupted, repeated or "
+         "stale frame is taken as valid (one corrupted joystick frame can open a valve)",
+         lambda v: v is False),
+    Rule("e2e.max_counter_jump", "<= 3", "lost frames go unnoticed: an old frame whose counter "
+         "happens to fit is accepted as new", lambda v: v > 3),
+    Rule("timeouts.joystick_ms", "<= 100", "joystick loss stops the drive only after this long "
+         "(the rod keeps moving meanwhile)", lambda v: v > 100.0),
+    Rule("timeouts.chamber_pressures_ms", "<= 50", "a lost chamber sensor frame is noticed only "
+         "after this long: the metering acts on old pressures", lambda v: v > 50.0),
+    Rule("timeouts.supply_pressures_ms", "<= 200", "a lost supply frame is noticed late",
+         lambda v: v > 200.0),
+    Rule("faults.neutral_at_start", "true", "after power-up a deflected joystick moves the "
+         "drive at once", lambda v: v is False),
+    Rule("faults.plausibility_checks", "true", "a stuck or leaking valve, or motion against "
+         "the command, is not detected", lambda v: v is False),
+    Rule("faults.restart_neutral_ms", ">= 50", "the restart interlock accepts a neutral "
+         "joystick seen only briefly (a passing flap) as the operator's consent",
+         lambda v: v < 50.0),
+    Rule("faults.chamber_e2e_fault_frames", "<= 10", "persistently rejected chamber frames "
+         "mark the sensors faulty only late", lambda v: v > 10),
+    Rule("runtime.safe_after_overruns", "<= 50", "a failing loop (consecutive overruns) goes "
+         "SAFE only after this many cycles", lambda v: v > 50),
+    Rule("runtime.stall_ms", "<= 50", "a frozen controller is detected only after this long: "
+         "a shorter freeze passes unnoticed and the motion resumes with old frames",
+         lambda v: v > 50.0),
+    Rule("cycle.period_ms", "<= 10", "every reaction (time-outs, plausibility, SAFE) is at "
+         "least one period late", lambda v: v > 10.0),
+)
+_BY_KEY = {rule.key: rule for rule in RULES}
+
+
+def _value(cfg: CpsConfig, key: str) -> object:
+    node: object = cfg
+    for part in key.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def weakenings(cfg: CpsConfig) -> list[Weakening]:
+    """Every setting of ``cfg`` that weakens a protection, in :data:`RULES` order."""
+    found = []
+    for rule in RULES:
+        value = _value(cfg, rule.key)
+        if rule.weak(value):
+            found.append(Weakening(rule.key, value, rule.limit, rule.lost))
+    return found
+
+
+def check_acknowledgements(keys: list[str]) -> None:
+    """Raise ValueError for an acknowledged key that is no known weakening (a typo)."""
+    unknown = [key for key in keys if key not in _BY_KEY]
+    if unknown:
+        raise ValueError(
+            f"unsafe.acknowledge: {', '.join(repr(k) for k in unknown)} is not a setting that "
+            f"weakens a safety function; known: {', '.join(_BY_KEY)}")
+
+
+def unacknowledged(cfg: CpsConfig) -> list[Weakening]:
+    """The weakenings of ``cfg`` its ``[unsafe]`` table does not name."""
+    acknowledged = set(cfg.unsafe.acknowledge)
+    return [w for w in weakenings(cfg) if w.key not in acknowledged]
+
+
+def require_acknowledged(cfg: CpsConfig, source: str) -> None:
+    """Raise ConfigError (exit 2) if ``cfg`` weakens a protection without acknowledging it."""
+    missing = unacknowledged(cfg)
+    if not missing:
+        return
+    lines = "\n".join(f"  - {w.describe()}" for w in missing)
+    keys = ", ".join(f'"{w.key}"' for w in missing)
+    raise ConfigError(
+        f"{source}: {len(missing)} setting(s) weaken a safety function and are not "
+        f"acknowledged:\n{lines}\nacknowledge each in the file ([unsafe] acknowledge = "
+        f"[{keys}]) or with --set 'unsafe.acknowledge=[{keys}]', or use the safe value")
