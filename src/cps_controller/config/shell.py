@@ -96,6 +96,11 @@ class RuntimeConfig(_Model):
     # the frames queued meanwhile are stale (runtime/executor.py). Default 4 periods of 1.5 ms;
     # at least 2 periods (CpsConfig checks).
     stall_ms: float = Field(default=6.0, gt=0, le=60_000)
+    # The persistent fault memory (runtime/fault_store.py; ``cps-controller faults``): each
+    # fault's first/last occurrence, count and state. None: kept in memory only. On a machine:
+    # /var/lib/cps-controller/faults.json (docs/deployment.md).
+    fault_memory_file: Path | None = None
+    fault_memory_min_interval_s: float = Field(default=1.0, ge=0, le=3600)
 
 
 class LoggingConfig(_Model):

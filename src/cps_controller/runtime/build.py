@@ -19,6 +19,7 @@ from cps_controller.cycle.parts import build_cycle_parts
 from cps_controller.cycle.protocols import BusLike
 from cps_controller.runtime.clock import Clock, MonotonicClock
 from cps_controller.runtime.executor import CyclicExecutor
+from cps_controller.runtime.fault_store import FaultStore
 from cps_controller.runtime.service import ControllerService, SdNotifier, ServiceTiming
 from cps_controller.runtime.stats import MAX_CAPACITY, CycleStats
 
@@ -108,6 +109,8 @@ def build_service(
     first_bus = bus if bus is not None else reopen()
     env = os.environ if environ is None else environ
     input_port = parts.input_port
+    memory = cfg.runtime.fault_memory_file
+    store = None if memory is None else FaultStore(memory).load()
     return ControllerService(
         make_executor(cfg, clock),
         parts.controller,
@@ -118,4 +121,6 @@ def build_service(
         service_timing(cfg, environ),
         notifier=SdNotifier(env.get("NOTIFY_SOCKET")),
         input_counters=lambda: input_port.counters,
+        fault_store=store,
+        fault_min_interval_s=cfg.runtime.fault_memory_min_interval_s,
     )

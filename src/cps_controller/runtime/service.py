@@ -52,6 +52,7 @@ from cps_controller.cycle.protocols import (
 )
 from cps_controller.cycle.schedule import PeriodicSchedule
 from cps_controller.runtime.executor import CyclicExecutor, ExecutorCounters, Tick
+from cps_controller.runtime.fault_store import FaultStore, FaultWriter
 from cps_controller.runtime.stats import CycleStats
 
 log = structlog.get_logger("cps_controller.runtime")
@@ -64,6 +65,9 @@ WARM_UP_GUARD_NS = 20_000
 
 SAFE_OUTPUTS = Outputs(state=ControlState.SAFE)
 """All four currents 0 mA: every seat valve closed, the load held."""
+
+#: Flags that say what the drive does, not that something is wrong: not in the fault memory.
+NOT_FAULTS = frozenset({"crossover", "metering_saturated", "no_pressure_drop", "latched"})
 
 
 @dataclass(slots=True)
@@ -167,6 +171,8 @@ class ControllerService(Generic[StateT]):
         timing: status period, reopen delay, drain cap, watchdog.
         notifier: sd_notify channel (READY, WATCHDOG, STOPPING), optional.
         input_counters: a callable returning the input port's counters, for the stats line.
+        fault_store: the persistent fault memory, fed from the core's fault events and saved
+            by its own writer thread (runtime/fault_store.py), optional.
     """
 
     def __init__(
@@ -180,6 +186,8 @@ class ControllerService(Generic[StateT]):
         timing: ServiceTiming,
         notifier: SdNotifier | None = None,
         input_counters: Callable[[], object] | None = None,
+        fault_store: FaultStore | None = None,
+        fault_min_interval_s: float = 1.0,
     ) -> None:
         self.executor = executor
         self.clock = executor.clock
@@ -192,6 +200,9 @@ class ControllerService(Generic[StateT]):
         self.notifier = notifier
         self.input_counters = input_counters
         self.counters = ServiceCounters()
+        self.fault_store = fault_store
+        self._fault_writer = (None if fault_store is None
+                              else FaultWriter(fault_store, fault_min_interval_s))
         self.state: StateT = controller.initial_state()
         self.outputs: Outputs = SAFE_OUTPUTS
         self.faults_seen = 0  # every fault bit any cycle reported (the end-of-run summary)
@@ -222,6 +233,10 @@ class ControllerService(Generic[StateT]):
         log.info("loop_started", period_us=self.executor.period_ns / 1e3,
                  status_period_ms=self.timing.status_period_ns / 1e6)
         warm_up = self._warm_up if self.executor.warm_up_lead_ns > 0 else None
+        if self.fault_store is not None and self._fault_writer is not None:
+            for note in self.fault_store.notes:
+                log.error("fault_memory_corrupt", note=note)
+            self._fault_writer.start()
         counters = self.executor.run(self._cycle, lambda: self.stop_reason is not None,
                                      max_cycles, warm_up)
         fields = _as_fields(self.counters)
@@ -262,6 +277,10 @@ class ControllerService(Generic[StateT]):
         self._close_bus()
         if self.notifier is not None:
             self.notifier.close()
+        if self._fault_writer is not None:
+            self._fault_writer.stop()
+            for error in self._fault_writer.errors:
+                log.error("fault_memory_not_saved", error=error)
         self._shutdown_result = sent
         return sent
 
@@ -460,8 +479,18 @@ class ControllerService(Generic[StateT]):
             self._send(self.output_port.currents_frame(self.outputs, tick.time_s))
 
     def _log_events(self, events: Sequence[Event]) -> None:
+        store = self.fault_store
         for event in events:
             log.info(event.kind, cycle=event.cycle, **event.fields)
+            if store is not None and event.kind in ("fault_raised", "fault_cleared"):
+                fault = str(event.fields.get("fault", ""))
+                if fault and fault not in NOT_FAULTS:
+                    if event.kind == "fault_raised":
+                        store.record(fault, self.outputs.state.name)
+                    else:
+                        store.cleared(fault)
+                    if self._fault_writer is not None:
+                        self._fault_writer.poke()
 
     def _on_interval(self, stats: CycleStats, counters: ExecutorCounters) -> None:
         """The canonical stats line: once per interval, never per cycle."""
