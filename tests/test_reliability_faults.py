@@ -470,7 +470,6 @@ LATENCY_S = 0.4  # required: a stuck poppet reported within this of T (3 t_V + p
     ("valve:PB:stuck_closed", "valve_line", "PB"),
     ("valve:PA:stuck_open", "motion_overspeed", "PA"),
     ("valve:PA:stuck_closed", "motion_stall", "PA"),
-    ("valve:AT:stuck_open", "motion_against", ""),
 ])
 def test_a_stuck_poppet_is_reported_and_the_drive_goes_safe_until_neutral(
         spec: str, check: str, suspect: str) -> None:
@@ -489,14 +488,47 @@ def test_a_stuck_poppet_is_reported_and_the_drive_goes_safe_until_neutral(
     assert_safe(result)
 
 
-def test_a_poppet_stuck_open_at_the_outlet_is_reported_but_the_load_is_not_held() -> None:
-    """valve:AT:stuck_open under 20 kN compressive: reported (SAFE) within LATENCY_S, but with A
-    drained through the stuck seat no closed valve can hold the load: the rod keeps sinking
-    (open item: needs a load-holding valve or a stuck-valve-specific reaction)."""
+def test_a_poppet_stuck_open_at_the_outlet_is_found_and_the_load_held_by_limp_home() -> None:
+    """valve:AT:stuck_open under 20 kN compressive: reported (motion_against, SAFE, all closed)
+    within LATENCY_S; then, with every valve closed, B falling below p_T while A carries the
+    load marks AT stuck open (stuck_outlet event, LIMP_HOME) and PA alone is held at I_max:
+    A is fed against the leak, B stays locked, and the rod stops (sinking < 70 mm in all,
+    at the end < 10 mm/s), instead of sinking 181 mm at 320 mm/s with every valve closed."""
     result = run(f"valve:AT:stuck_open@{T_FAULT_S}")
     k = first_cycle(result, has_flag(result, FaultFlag.HYDRAULIC_PLAUSIBILITY))
     assert 0 <= k <= index_at(result, T_FAULT_S + LATENCY_S)
-    assert result.series["x_mm"][-1] < result.series["x_mm"][k] - 50.0
+    plaus = next(e for e in result.events if e.kind == "plausibility_fault")
+    assert plaus.fields["check"] == "motion_against"
+    limp = first_cycle(result, has_flag(result, FaultFlag.LIMP_HOME))
+    assert limp > k
+    assert all(all_closed(result)(j) for j in range(k, limp))
+    event = next(e for e in result.events if e.kind == "stuck_outlet")
+    assert event.cycle == limp and event.fields["valve"] == "AT"
+    n = len(result.series["t_s"])
+    i_max = result.cfg.valves.max_current_ma
+    for j in range(limp, n):
+        assert int(result.series["state"][j]) == S.SAFE
+        assert result.series["i_pa_ma"][j] == i_max
+        assert result.series["i_at_ma"][j] == result.series["i_pb_ma"][j] == 0.0
+        assert result.series["i_bt_ma"][j] == 0.0
+    x = result.series["x_mm"]
+    peak = max(x[k:])
+    assert peak - min(x[k:]) < 70.0
+    assert abs(result.series["v_mm_s"][-1]) < 10.0
+    assert_safe(result)
+
+
+def test_with_the_safe_reaction_the_stuck_outlet_is_reported_and_every_valve_stays_closed() -> None:
+    """faults.stuck_outlet_reaction = "safe": LIMP_HOME is reported, nothing opens, and the
+    rod sinks as before (> 150 mm): the machine's own load-holding valve must hold it."""
+    result = run(f"valve:AT:stuck_open@{T_FAULT_S}", 'faults.stuck_outlet_reaction="safe"')
+    limp = first_cycle(result, has_flag(result, FaultFlag.LIMP_HOME))
+    assert limp >= 0
+    n = len(result.series["t_s"])
+    assert all(all_closed(result)(j) for j in range(limp, n))
+    x = result.series["x_mm"]
+    assert max(x[limp:]) - x[-1] > 100.0
+    assert_safe(result)
 
 
 def test_a_chamber_sensor_drifting_on_the_open_line_is_caught_by_the_valve_line_check() -> None:

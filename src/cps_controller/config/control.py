@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -352,6 +353,21 @@ class FaultsConfig(_Model):
     motion_end_margin_mm: float = Field(
         default=5.0, ge=0, le=10_000,
         description="no speed-error check this close to an end stop (the rod stops there)",
+    )
+    stuck_outlet_reaction: Literal["hold", "safe"] = Field(
+        default="hold",
+        description="an outlet seat (AT, BT) found stuck open while every valve is closed: "
+        "'hold' feeds that chamber through its inlet (PA, PB) at I_max so the load is held "
+        "(core/limp_home.py), 'safe' keeps all valves closed (the load sinks)",
+    )
+    stuck_outlet_band_bar: float = Field(
+        default=10.0, gt=0, le=100,
+        description="stuck outlet: the closed chamber this far below p_T (it expands: the rod "
+        "moves towards the draining chamber) while the draining one is this far above p_T",
+    )
+    stuck_outlet_persist_ms: float = Field(
+        default=30.0, gt=0, le=10_000,
+        description="how long the stuck-outlet pattern must last with every valve closed",
     )
 
     @model_validator(mode="after")

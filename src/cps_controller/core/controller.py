@@ -34,6 +34,9 @@ reads and returns, and lives in the module named:
    I_max, the metering valve by the characteristic's inverse with ramp-in, the coupled edges of
    Eqs. 4-5 in FALLBACK, 0 mA for closed. A supply-side metering valve without pressure drop
    (chamber at or above p_S) gets 0 mA so the seat holds the load;
+   then limp-home (limp_home.py): with every valve closed, an outlet seat stuck open under an
+   overrunning load (the chamber at p_T, the other below it) holds the load through that
+   chamber's inlet in SAFE (LIMP_HOME) until the controller restarts;
 6. crossover (crossover.py): per chamber, the old valve held open while its partner takes over;
 7. dither (dither.py): on currents strictly inside (0, I_max);
 8. outputs (:meth:`Controller._events` and the end of ``step``): the command, the events
@@ -71,6 +74,7 @@ from cps_controller.core.flags import (
     JOYSTICK_INVALID,
     JOYSTICK_STALE,
     LATCHED,
+    LIMP_HOME,
     NAMES,
     RUNTIME_FAULT,
     SENSOR_A,
@@ -78,6 +82,7 @@ from cps_controller.core.flags import (
 )
 from cps_controller.core.force import ForceBands, force_bands, load_force_n
 from cps_controller.core.joystick import JoystickMap
+from cps_controller.core.limp_home import AT, LimpHome
 from cps_controller.core.metering import Meter
 from cps_controller.core.params import CoreParams, FaultExit, SensorFaultPolicy
 from cps_controller.core.plausibility import Plausibility
@@ -101,6 +106,9 @@ _NO_EVENTS: tuple[Event, ...] = ()
 _NO_PLAUSIBILITY: Final[tuple[int, float, float, Event | None]] = (0, 0.0, 0.0, None)
 _NO_CROSSOVER: Final[tuple[Event | None, Event | None]] = (None, None)
 _NAN: Final = math.nan
+_ALL_CLOSED: Final = (0.0, 0.0, 0.0, 0.0)
+_NOT_HELD: Final = 4  # added to CoreState.limp_valve: found, but feeding cannot hold the load
+_LIMP_FLAGS: Final = LIMP_HOME | HYDRAULIC_PLAUSIBILITY
 _new_tuple = tuple.__new__
 
 
@@ -138,6 +146,9 @@ class Controller:
         self._v_fallback = params.fallback_max_velocity_m_s
         self._transitions = TransitionManager(params, characteristic)
         self._currents = Currents(params, meter, self._transitions.ramp_cycles)
+        self._limp = LimpHome(params)
+        self._limp_hold = self._limp.hold
+        self._position_timeout_s = params.position_timeout_s
         self._crossover = Crossover(params)
         self._xo_cycles = self._crossover.cycles
         self._dither = Dither(params.dither_waveform, params.dither_period_cycles,
@@ -222,6 +233,35 @@ class Controller:
         else:
             currents = self._currents.table1(state, new, v_d, p_a, p_b, p_s, p_t, force, bands)
         c_pa, c_at, c_pb, c_bt, metering, meter_valve, saturated, no_dp, meter_flags = currents
+        # 5b. limp-home (limp_home.py): looked for only while every valve was and stays closed
+        limp_run, limp_valve = 0, state.limp_valve
+        if limp_valve < 0 and direction == 0 and not (chamber_fault or awaiting) and (
+                state.currents_ma == _ALL_CLOSED):
+            velocity = (inputs.velocity_m_s if inputs.position_age_s <= self._position_timeout_s
+                        else _NAN)
+            limp_run, limp_valve = self._limp.detect(state.limp_run, p_a, p_b, p_t, velocity)
+            if limp_valve >= 0:
+                # Fed through its inlet, the draining chamber settles about halfway between
+                # p_S and p_T (two equal seats fully open); a load that needs more cannot be
+                # held that way: SAFE, every valve closed (limp_valve + NOT_HELD).
+                load_pa = p_a if limp_valve == AT else p_b
+                holds = self._limp_hold and load_pa < 0.5 * (p_s + p_t)
+                if not holds:
+                    limp_valve += _NOT_HELD
+                plaus_event = Event(cycle, "stuck_outlet", {
+                    "valve": "AT" if limp_valve % _NOT_HELD == AT else "BT",
+                    "reaction": "hold" if holds else "safe",
+                    "load_pressure_pa": load_pa,
+                    "feed_pressure_pa": 0.5 * (p_s + p_t)})  # fmt: skip
+        if limp_valve >= 0:
+            new, v_d, direction, mode_flags = STATE_SAFE, 0.0, 0, _LIMP_FLAGS
+            c_pa = c_at = c_pb = c_bt = metering = 0.0
+            meter_valve, saturated, no_dp, meter_flags = -1, False, False, 0
+            if limp_valve < _NOT_HELD:  # feed the draining chamber through its inlet
+                if limp_valve == AT:
+                    c_pa = self._i_max
+                else:
+                    c_pb = self._i_max
         flags |= mode_flags | meter_flags
         # 6. crossover, only with a window open or a change of state: within one state each
         # chamber has one valve with current at most, and FALLBACK reverses via a closed cycle
@@ -260,7 +300,7 @@ class Controller:
             xo_a, xo_a_left, xo_b, xo_b_left, e2e_run, restart_lock, direction,
             h_a1, h_a2, h_b1, h_b2, fz_a_vd, fz_a_state, fz_a_run, fz_b_vd, fz_b_state, fz_b_run,
             valve_run, against_m, error_m, v_ref + self._lag_gain * (v_d - v_ref), latched,
-            neutral_run,
+            neutral_run, limp_run, limp_valve,
         ))  # fmt: skip
         result: StepResult = _new_tuple(StepResult, (next_state, outputs, events))
         return result

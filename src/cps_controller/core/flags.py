@@ -28,6 +28,7 @@ RUNTIME_FAULT: Final = int(FaultFlag.RUNTIME_FAULT)
 HYDRAULIC_PLAUSIBILITY: Final = int(FaultFlag.HYDRAULIC_PLAUSIBILITY)
 CROSSOVER: Final = int(FaultFlag.CROSSOVER)
 STALL: Final = int(FaultFlag.STALL)
+LIMP_HOME: Final = int(FaultFlag.LIMP_HOME)
 
 ALL: Final = sum(int(f) for f in FaultFlag)  # every defined bit
 NAMES: Final = {int(f): str(f.name).lower() for f in FaultFlag if f.value}  # bit -> event name

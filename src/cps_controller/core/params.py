@@ -132,6 +132,11 @@ class CoreParams:
     position_min_m: float  #: the speed-error check runs strictly inside
     position_max_m: float  #: (position_min_m, position_max_m): away from the end stops
 
+    # --- limp-home for a stuck-open outlet seat (core/limp_home.py) ---
+    limp_home_enabled: bool  #: "hold": feed the draining chamber; False: SAFE, all closed
+    limp_band_pa: float  #: the draining chamber within this of p_T, the other this far below
+    limp_persist_cycles: int  #: cycles (at least stuck_outlet_persist_ms, >= 1) of the pattern
+
     # --- transition management (core/transitions.py, core/crossover.py) ---
     transitions_enabled: bool  #: off: the paper's unmanaged switching
     rapid_mode_enabled: bool  #: I_R may be chosen

@@ -56,6 +56,9 @@ class CoreState(NamedTuple):
     velocity_ref_m_s: float = 0.0  # v_d through the valves' first-order lag t_V
     plausibility_latched: bool = False  # HYDRAULIC_PLAUSIBILITY: SAFE until joystick neutral
     neutral_run: int = 0  # restart interlock: consecutive cycles of neutral with enable held
+    limp_run: int = 0  # consecutive all-closed cycles with a stuck-outlet pressure pattern
+    # the outlet found stuck open (1 AT, 3 BT; + 4: feeding cannot hold the load), -1 none
+    limp_valve: int = -1
 
 
 class StepResult(NamedTuple):

@@ -72,6 +72,11 @@ class FaultFlag(IntFlag):
     # set by the runtime: the gap since the last completed cycle exceeded runtime.stall_ms
     # (a frozen process, a VM stall): SAFE, always with RUNTIME_FAULT (the status frame's bit)
     STALL = 1 << 16
+    # an outlet seat (AT or BT) is stuck open under an overrunning load: found with every valve
+    # closed, from the pressures (core/limp_home.py); SAFE with that chamber's inlet held open
+    # so the load is held, until the controller is restarted; always with
+    # HYDRAULIC_PLAUSIBILITY (the status frame's bit)
+    LIMP_HOME = 1 << 17
 
 
 NAN = math.nan

@@ -10,7 +10,9 @@ Invariants:
   ``FaultFlag.CROSSOVER`` (the bounded cross-over window);
 - valves that Table 1 closes in the reported state are at exactly 0 mA (outside cross-over);
 - no valve is energised while the joystick is stale, not enabled, its deflection is not a
-  number within +-100.5 %, or the state is O / SAFE;
+  number within +-100.5 %, or the state is O / SAFE; the one exception is limp-home
+  (``FaultFlag.LIMP_HOME`` in SAFE: an outlet seat stuck open): then one inlet valve, PA or PB,
+  alone may be open, whatever the joystick (it holds the load);
 - frames the controller produces (:meth:`InvariantChecker.check_frame`): ``CPS_Status`` at its
   period (consecutive status frames floor(P/T) or ceil(P/T) cycles apart, never more than
   ceil(P/T) cycles without one), every output group's alive counter +1 mod 16 from frame to
@@ -51,6 +53,7 @@ MAX_EXAMPLES = 20
 #: Deflection beyond which a joystick reading is invalid (%; the DBC's +-100 plus rounding).
 DEFLECTION_VALID_PERCENT = 100.5
 _CROSSOVER = int(FaultFlag.CROSSOVER)
+_LIMP_HOME = int(FaultFlag.LIMP_HOME)
 _COUNTER_MASK = 0xF  # the contract's alive counter: the low nibble of byte 1
 
 
@@ -195,6 +198,8 @@ class InvariantChecker:
         elif overlap_a or overlap_b:
             return self._check_full(cycle, inputs, outputs)
         state = outputs.state
+        if outputs.fault_flags & _LIMP_HOME:
+            return self._check_full(cycle, inputs, outputs)
         closed = CLOSED_IN_STATE.get(state)
         if closed is None:
             return self._check_full(cycle, inputs, outputs)
@@ -238,7 +243,15 @@ class InvariantChecker:
                                   f"at most {self._max_crossover_cycles} allowed")
         closed = CLOSED_IN_STATE.get(outputs.state)
         previous = self._previous_currents
-        if closed is None:
+        limp = bool(outputs.fault_flags & _LIMP_HOME)
+        if limp:
+            # limp-home: SAFE with PA alone or PB alone open (or all closed), nothing else
+            if outputs.state is not ControlState.SAFE or at or bt or (pa and pb):
+                self._violate(cycle, "limp_home_pattern",
+                              f"PA/AT/PB/BT = {currents} mA in {outputs.state.name}: limp-home "
+                              f"is SAFE with one inlet (PA or PB) at most")
+            closed = None
+        elif closed is None:
             self._violate(cycle, "unknown_state", f"state = {outputs.state!r}")
         else:
             for name, must_close, current, before_ma in zip(VALVES, closed, currents, previous,
@@ -259,7 +272,7 @@ class InvariantChecker:
             and inputs.joystick_age_s <= self._joystick_timeout_s
             and -DEFLECTION_VALID_PERCENT <= deflection <= DEFLECTION_VALID_PERCENT
         )
-        if not joystick_ok and any(c != 0.0 for c in currents):
+        if not joystick_ok and not limp and any(c != 0.0 for c in currents):
             self._violate(cycle, "energised_without_joystick",
                           f"currents {currents} mA with joystick enable={inputs.enable} "
                           f"age={inputs.joystick_age_s:.4f} s deflection={deflection} %")
