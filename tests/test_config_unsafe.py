@@ -28,6 +28,8 @@ WEAK = {
     "runtime.safe_after_overruns": "1000000",
     "runtime.stall_ms": "1000",
     "cycle.period_ms": "1000",
+    "transitions.max_switch_rate_hz": "100",
+    "faults.stuck_outlet_reaction": '"safe"',
 }
 
 

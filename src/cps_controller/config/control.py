@@ -397,6 +397,11 @@ class TransitionsConfig(_Model):
         default=9.0, ge=0, le=1000, description="both valves of a chamber open"
     )
     opening_ramp_ms: float = Field(default=30.0, ge=0, le=10_000, description="metering ramp-in")
+    max_switch_rate_hz: float = Field(
+        default=20.0, gt=0, le=1000,
+        description="a seat valve opens at most this often (core/switch_rate.py): a flapping "
+        "joystick cannot switch it faster; closing is never delayed",
+    )
 
     @property
     def force_hysteresis_n(self) -> float:

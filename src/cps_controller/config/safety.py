@@ -79,6 +79,10 @@ RULES: tuple[Rule, ...] = (
     Rule("runtime.stall_ms", "<= 50", "a frozen controller is detected only after this long: "
          "a shorter freeze passes unnoticed and the motion resumes with old frames",
          lambda v: v > 50.0),
+    Rule("transitions.max_switch_rate_hz", "<= 20", "a flapping joystick switches the seat "
+         "valves faster: pressure shocks and poppet wear", lambda v: v > 20.0),
+    Rule("faults.stuck_outlet_reaction", '"hold"', "an outlet seat stuck open under an "
+         "overrunning load is only reported: the load sinks", lambda v: v != "hold"),
     Rule("cycle.period_ms", "<= 10", "every reaction (time-outs, plausibility, SAFE) is at "
          "least one period late", lambda v: v > 10.0),
 )

@@ -38,6 +38,9 @@ reads and returns, and lives in the module named:
    overrunning load (the chamber at p_T, the other below it) holds the load through that
    chamber's inlet in SAFE (LIMP_HOME) until the controller restarts;
 6. crossover (crossover.py): per chamber, the old valve held open while its partner takes over;
+   then the switching rate (switch_rate.py): a valve opens at most once per
+   ``switch_interval_cycles``, an earlier opening is held at 0 mA (SWITCH_RATE); closing is
+   never delayed;
 7. dither (dither.py): on currents strictly inside (0, I_max);
 8. outputs (:meth:`Controller._events` and the end of ``step``): the command, the events
    (``state_changed``, ``plausibility_fault``, ``crossover_started`` / ``crossover_ended``,
@@ -79,6 +82,7 @@ from cps_controller.core.flags import (
     RUNTIME_FAULT,
     SENSOR_A,
     SENSOR_B,
+    SWITCH_RATE,
 )
 from cps_controller.core.force import ForceBands, force_bands, load_force_n
 from cps_controller.core.joystick import JoystickMap
@@ -89,6 +93,7 @@ from cps_controller.core.plausibility import Plausibility
 from cps_controller.core.quadrant import STATE_FALLBACK, STATE_O, STATE_SAFE, STATE_TABLE
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.supervision import ChamberFilter, Supervisor
+from cps_controller.core.switch_rate import limit_openings
 from cps_controller.core.transitions import TransitionManager
 from cps_controller.core.types import ControlState, Event, Inputs, Outputs
 from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
@@ -151,6 +156,7 @@ class Controller:
         self._position_timeout_s = params.position_timeout_s
         self._crossover = Crossover(params)
         self._xo_cycles = self._crossover.cycles
+        self._switch_interval = params.switch_interval_cycles
         self._dither = Dither(params.dither_waveform, params.dither_period_cycles,
                               params.dither_amplitude_ma, self._i_max, params.dither_enabled)
         # The configured supply is what the step uses unless a plausible measured one is
@@ -274,6 +280,12 @@ class Controller:
                                         xo_a_left, xo_b, xo_b_left, cycle))
             if xo_a >= 0 or xo_b >= 0:
                 flags |= CROSSOVER
+        # 6b. switching rate (switch_rate.py): an opening too soon after the last is held back
+        c_pa, c_at, c_pb, c_bt, opened_at, held = limit_openings(
+            cycle, self._switch_interval, state.currents_ma, state.opened_at,
+            c_pa, c_at, c_pb, c_bt)
+        if held:
+            flags |= SWITCH_RATE
         # 7. dither, only strictly inside (0, I_max) (most currents are 0 or I_max); 8. outputs
         dither = self._dither
         i_max = self._i_max
@@ -300,7 +312,7 @@ class Controller:
             xo_a, xo_a_left, xo_b, xo_b_left, e2e_run, restart_lock, direction,
             h_a1, h_a2, h_b1, h_b2, fz_a_vd, fz_a_state, fz_a_run, fz_b_vd, fz_b_state, fz_b_run,
             valve_run, against_m, error_m, v_ref + self._lag_gain * (v_d - v_ref), latched,
-            neutral_run, limp_run, limp_valve,
+            neutral_run, limp_run, limp_valve, opened_at,
         ))  # fmt: skip
         result: StepResult = _new_tuple(StepResult, (next_state, outputs, events))
         return result

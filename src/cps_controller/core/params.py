@@ -144,3 +144,6 @@ class CoreParams:
     dwell_cycles: int  #: cycles (at least min_dwell_ms) before a change between moving states
     crossover_cycles: int  #: cycles (at most crossover_ms) both valves of a chamber may be open
     ramp_cycles: int  #: cycles (nearest to opening_ramp_ms) of the metering ramp-in
+    #: cycles (at least 1 / max_switch_rate_hz, >= 1) from one opening of a valve to the next;
+    #: 1 (no limit) with transition management off
+    switch_interval_cycles: int

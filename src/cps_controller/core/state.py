@@ -59,6 +59,8 @@ class CoreState(NamedTuple):
     limp_run: int = 0  # consecutive all-closed cycles with a stuck-outlet pressure pattern
     # the outlet found stuck open (1 AT, 3 BT; + 4: feeding cannot hold the load), -1 none
     limp_valve: int = -1
+    # switching rate (core/switch_rate.py): the cycle each valve (PA, AT, PB, BT) last opened
+    opened_at: tuple[int, int, int, int] = (-(1 << 30), -(1 << 30), -(1 << 30), -(1 << 30))
 
 
 class StepResult(NamedTuple):

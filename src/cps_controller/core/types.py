@@ -77,6 +77,9 @@ class FaultFlag(IntFlag):
     # so the load is held, until the controller is restarted; always with
     # HYDRAULIC_PLAUSIBILITY (the status frame's bit)
     LIMP_HOME = 1 << 17
+    # transition management: a valve's opening held back (0 mA) because it opened less than
+    # 1 / max_switch_rate_hz ago (core/switch_rate.py); the drive is not stopped for it
+    SWITCH_RATE = 1 << 18
 
 
 NAN = math.nan

@@ -106,4 +106,7 @@ def core_params(cfg: CpsConfig) -> CoreParams:
         dwell_cycles=_ms_cycles(t.min_dwell_ms, period, "at_least"),
         crossover_cycles=_ms_cycles(t.crossover_ms, period, "at_most"),
         ramp_cycles=_ms_cycles(t.opening_ramp_ms, period, "nearest"),
+        # part of transition management: off (1, no limit) with the paper's unmanaged switching
+        switch_interval_cycles=max(1, period.cycles(1.0 / t.max_switch_rate_hz, "at_least"))
+        if t.enabled else 1,
     )

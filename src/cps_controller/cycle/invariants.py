@@ -13,6 +13,9 @@ Invariants:
   number within +-100.5 %, or the state is O / SAFE; the one exception is limp-home
   (``FaultFlag.LIMP_HOME`` in SAFE: an outlet seat stuck open): then one inlet valve, PA or PB,
   alone may be open, whatever the joystick (it holds the load);
+- a seat valve opens (0 mA -> any current) at most once per 1 / ``max_switch_rate_hz``
+  (rounded up to whole cycles): the bounded switching rate of transition management (not
+  checked with ``transitions.enabled = false``, the paper's unmanaged switching);
 - frames the controller produces (:meth:`InvariantChecker.check_frame`): ``CPS_Status`` at its
   period (consecutive status frames floor(P/T) or ceil(P/T) cycles apart, never more than
   ceil(P/T) cycles without one), every output group's alive counter +1 mod 16 from frame to
@@ -78,6 +81,12 @@ class InvariantChecker:
         self._overlap_a = 0
         self._overlap_b = 0
         self._previous_currents: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        # the switching rate: cycles from one opening of a valve to its next, and when each
+        # valve last opened
+        self._open_gap = max(1, math.ceil(
+            1e9 / (cfg.transitions.max_switch_rate_hz * period_ns) - 1e-9)
+        ) if cfg.transitions.enabled else 1
+        self._opened_at = [-(1 << 30)] * 4
         status_ns = round(cfg.can.status_period_ms * 1e6)
         self._status_min_gap = max(1, status_ns // period_ns)
         self._status_max_gap = max(1, -(-status_ns // period_ns))
@@ -216,6 +225,9 @@ class InvariantChecker:
             if not (inputs.enable and inputs.joystick_age_s <= self._joystick_timeout_s
                     and -DEFLECTION_VALID_PERCENT <= deflection <= DEFLECTION_VALID_PERCENT):
                 return self._check_full(cycle, inputs, outputs)
+            if ((pa and previous[0] == 0.0) or (at and previous[1] == 0.0)
+                    or (pb and previous[2] == 0.0) or (bt and previous[3] == 0.0)):
+                return self._check_full(cycle, inputs, outputs)
         self._overlap_a = overlap_a
         self._overlap_b = overlap_b
         self._previous_currents = (c0, c1, c2, c3)
@@ -265,6 +277,16 @@ class InvariantChecker:
         if outputs.state is ControlState.FALLBACK and not crossover and (pa or bt) and (at or pb):
             self._violate(cycle, "fallback_pattern",
                           f"PA/AT/PB/BT = {currents} mA: FALLBACK meters PA+BT or PB+AT, not both")
+        opened_at = self._opened_at
+        for index, (name, current, before_ma) in enumerate(
+                zip(VALVES, currents, previous, strict=True)):
+            if current > 0.0 and before_ma == 0.0:
+                gap = cycle - opened_at[index]
+                if gap < self._open_gap:
+                    self._violate(cycle, "switch_rate",
+                                  f"{name} opened {gap} cycles after its last opening, at "
+                                  f"least {self._open_gap} required")
+                opened_at[index] = cycle
         self._previous_currents = currents
         deflection = inputs.deflection_percent
         joystick_ok = (
