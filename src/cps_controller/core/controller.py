@@ -281,11 +281,16 @@ class Controller:
             if xo_a >= 0 or xo_b >= 0:
                 flags |= CROSSOVER
         # 6b. switching rate (switch_rate.py): an opening too soon after the last is held back
-        c_pa, c_at, c_pb, c_bt, opened_at, held = limit_openings(
-            cycle, self._switch_interval, state.currents_ma, state.opened_at,
-            c_pa, c_at, c_pb, c_bt)
-        if held:
-            flags |= SWITCH_RATE
+        # (called only in a cycle in which a valve opens: a call costs a dozen comparisons)
+        opened_at = state.opened_at
+        b_pa, b_at, b_pb, b_bt = state.currents_ma
+        if ((c_pa > 0.0 and b_pa == 0.0) or (c_at > 0.0 and b_at == 0.0)
+                or (c_pb > 0.0 and b_pb == 0.0) or (c_bt > 0.0 and b_bt == 0.0)):
+            c_pa, c_at, c_pb, c_bt, opened_at, held = limit_openings(
+                cycle, self._switch_interval, state.currents_ma, opened_at,
+                c_pa, c_at, c_pb, c_bt)
+            if held:
+                flags |= SWITCH_RATE
         # 7. dither, only strictly inside (0, I_max) (most currents are 0 or I_max); 8. outputs
         dither = self._dither
         i_max = self._i_max
