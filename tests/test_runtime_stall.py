@@ -77,26 +77,27 @@ def test_a_stall_bound_shorter_than_a_period_is_refused() -> None:
 def test_frames_queued_during_a_stall_are_dropped_as_stale_and_the_core_goes_safe() -> None:
     """After a stall the backlog is dropped unread, logged, and SAFE comes from the stall bits."""
     clock = SimulatedClock()
-    bus = FakeBus()
     executor = make_executor(clock, hold=2)
     controller = FakeController(clock)
     port = FakeInputPort()
+
+    queued = False
+
+    class StallBus(FakeBus):
+        """Receives 20 joystick frames that queued up during the stall (cycle 10)."""
+
+        def recv(self, timeout: float | None = None) -> can.Message | None:
+            nonlocal queued
+            if len(controller.inputs) == 10 and not queued:
+                queued = True
+                for _ in range(20):
+                    self.rx.append(can.Message(arbitration_id=0x200, data=bytes(8),
+                                               is_extended_id=False))
+            return super().recv(timeout)
+
+    bus = StallBus()
     service = ControllerService(executor, controller, port, FakeOutputPort(), lambda: FakeBus(),
                                 bus, ServiceTiming(max_frames_per_cycle=8))
-
-    queued = 0
-    real_sleep = clock.sleep_until_ns
-
-    def sleep_until_ns(deadline_ns: int) -> None:
-        nonlocal queued
-        real_sleep(deadline_ns)
-        if len(controller.inputs) == 10 and not queued:
-            for _ in range(20):
-                bus.rx.append(can.Message(arbitration_id=0x200, data=bytes(8),
-                                          is_extended_id=False))
-            queued = 20
-
-    clock.sleep_until_ns = sleep_until_ns  # type: ignore[method-assign]
     for stall_ns in [0] * 10 + [300_000_000]:
         clock.inject_stall_ns(stall_ns)
     with capture_logs() as logs:
