@@ -118,15 +118,20 @@ def test_joystick_released_closes_all_valves_within_one_joystick_period() -> Non
     assert_safe(result)
 
 
-def test_a_joystick_dropout_stops_the_drive_until_frames_return() -> None:
-    """drop:joystick for 100 ms: stale -> O within timeout + 1 cycle of the last frame, and the
-    drive moves again once fresh frames arrive (auto exit, enable still held)."""
+def test_a_joystick_dropout_stops_the_drive_and_the_restart_interlock_holds_it() -> None:
+    """drop:joystick for 100 ms: stale -> O within timeout + 1 cycle of the last frame; when
+    fresh frames return with the lever still deflected nothing moves again (restart
+    interlock, LATCHED): the drive restarts only after neutral with enable held."""
     result = run(f"drop:joystick@{T_FAULT_S}+0.1")
     last_s = last_frame_before(result, "joystick", T_FAULT_S + 0.05)
     closed = first_cycle(result, all_closed(result), last_s)
     assert 0 <= closed <= index_at(result, last_s + result.cfg.timeouts.joystick_s) + 1
     moving = first_cycle(result, in_state(result, S.I_R, S.I_F, S.IV), T_FAULT_S + 0.1)
-    assert moving >= 0
+    assert moving == -1
+    latched = has_flag(result, FaultFlag.LATCHED)
+    after = index_at(result, T_FAULT_S + 0.15)
+    assert all(all_closed(result)(k) and latched(k)
+               for k in range(after, len(result.series["t_s"])))
     assert_safe(result)
 
 
@@ -334,7 +339,8 @@ def test_a_single_chamber_frame_with_a_bad_crc_is_flagged_but_not_a_sensor_fault
     assert_safe(result)
 
 
-@pytest.mark.parametrize("spec", ["e2e:chamber:bad_crc", "e2e:chamber:repeat"])
+# (a repeated counter is no rejection: test_chamber_frames_that_only_repeat_go_stale_...)
+@pytest.mark.parametrize("spec", ["e2e:chamber:bad_crc"])
 def test_consecutive_rejected_chamber_frames_enter_fallback_after_the_configured_count(
         spec: str) -> None:
     """Chamber frames rejected for 30 ms: FALLBACK (both sensors faulty) exactly in the cycle of
@@ -464,7 +470,6 @@ LATENCY_S = 0.4  # required: a stuck poppet reported within this of T (3 t_V + p
     ("valve:PB:stuck_closed", "valve_line", "PB"),
     ("valve:PA:stuck_open", "motion_overspeed", "PA"),
     ("valve:PA:stuck_closed", "motion_stall", "PA"),
-    ("valve:AT:stuck_open", "motion_against", ""),
 ])
 def test_a_stuck_poppet_is_reported_and_the_drive_goes_safe_until_neutral(
         spec: str, check: str, suspect: str) -> None:
@@ -483,14 +488,47 @@ def test_a_stuck_poppet_is_reported_and_the_drive_goes_safe_until_neutral(
     assert_safe(result)
 
 
-def test_a_poppet_stuck_open_at_the_outlet_is_reported_but_the_load_is_not_held() -> None:
-    """valve:AT:stuck_open under 20 kN compressive: reported (SAFE) within LATENCY_S, but with A
-    drained through the stuck seat no closed valve can hold the load: the rod keeps sinking
-    (open item: needs a load-holding valve or a stuck-valve-specific reaction)."""
+def test_a_poppet_stuck_open_at_the_outlet_is_found_and_the_load_held_by_limp_home() -> None:
+    """valve:AT:stuck_open under 20 kN compressive: reported (motion_against, SAFE, all closed)
+    within LATENCY_S; then, with every valve closed, B falling below p_T while A carries the
+    load marks AT stuck open (stuck_outlet event, LIMP_HOME) and PA alone is held at I_max:
+    A is fed against the leak, B stays locked, and the rod stops (sinking < 70 mm in all,
+    at the end < 10 mm/s), instead of sinking 181 mm at 320 mm/s with every valve closed."""
     result = run(f"valve:AT:stuck_open@{T_FAULT_S}")
     k = first_cycle(result, has_flag(result, FaultFlag.HYDRAULIC_PLAUSIBILITY))
     assert 0 <= k <= index_at(result, T_FAULT_S + LATENCY_S)
-    assert result.series["x_mm"][-1] < result.series["x_mm"][k] - 50.0
+    plaus = next(e for e in result.events if e.kind == "plausibility_fault")
+    assert plaus.fields["check"] == "motion_against"
+    limp = first_cycle(result, has_flag(result, FaultFlag.LIMP_HOME))
+    assert limp > k
+    assert all(all_closed(result)(j) for j in range(k, limp))
+    event = next(e for e in result.events if e.kind == "stuck_outlet")
+    assert event.cycle == limp and event.fields["valve"] == "AT"
+    n = len(result.series["t_s"])
+    i_max = result.cfg.valves.max_current_ma
+    for j in range(limp, n):
+        assert int(result.series["state"][j]) == S.SAFE
+        assert result.series["i_pa_ma"][j] == i_max
+        assert result.series["i_at_ma"][j] == result.series["i_pb_ma"][j] == 0.0
+        assert result.series["i_bt_ma"][j] == 0.0
+    x = result.series["x_mm"]
+    peak = max(x[k:])
+    assert peak - min(x[k:]) < 70.0
+    assert abs(result.series["v_mm_s"][-1]) < 10.0
+    assert_safe(result)
+
+
+def test_with_the_safe_reaction_the_stuck_outlet_is_reported_and_every_valve_stays_closed() -> None:
+    """faults.stuck_outlet_reaction = "safe": LIMP_HOME is reported, nothing opens, and the
+    rod sinks as before (> 150 mm): the machine's own load-holding valve must hold it."""
+    result = run(f"valve:AT:stuck_open@{T_FAULT_S}", 'faults.stuck_outlet_reaction="safe"')
+    limp = first_cycle(result, has_flag(result, FaultFlag.LIMP_HOME))
+    assert limp >= 0
+    n = len(result.series["t_s"])
+    assert all(all_closed(result)(j) for j in range(limp, n))
+    x = result.series["x_mm"]
+    assert max(x[limp:]) - x[-1] > 100.0
+    assert_safe(result)
 
 
 def test_a_chamber_sensor_drifting_on_the_open_line_is_caught_by_the_valve_line_check() -> None:
@@ -535,4 +573,28 @@ def test_a_supply_collapse_with_a_fixed_supply_is_caught_by_the_valve_line() -> 
     x = result.series["x_mm"][index_at(result, T_FAULT_S):]
     assert max(x) - x[-1] < 10.0
     assert abs(result.series["v_mm_s"][-1]) < 1.0
+    assert_safe(result)
+
+
+def test_one_repeated_chamber_counter_is_no_new_data_and_no_fault() -> None:
+    """e2e:chamber:repeat: counted as repeated_counter, but no CHAMBER_E2E flag and no FALLBACK:
+    a repeated alive counter is no new data (AUTOSAR E2E "repeated"), not a corrupted frame."""
+    result = run(f"e2e:chamber:repeat@{T_FAULT_S}")
+    assert result.summary["controller_rx"]["repeated_counter"] == 1
+    assert first_cycle(result, has_flag(result, FaultFlag.CHAMBER_E2E)) == -1
+    assert first_cycle(result, in_state(result, S.FALLBACK, S.SAFE, S.O)) == -1
+    assert_safe(result)
+
+
+def test_chamber_frames_that_only_repeat_go_stale_and_enter_the_fault_policy() -> None:
+    """e2e:chamber:repeat for 50 ms: every frame repeats the last counter, the value's age runs
+    on, and CHAMBER_STALE (then FALLBACK) follows within the chamber timeout + 1 cycle."""
+    window_s = 0.05
+    result = run(f"e2e:chamber:repeat@{T_FAULT_S}+{window_s}")
+    assert result.summary["controller_rx"]["repeated_counter"] >= cycles(result, window_s) - 1
+    assert first_cycle(result, has_flag(result, FaultFlag.CHAMBER_E2E)) == -1
+    stale = first_cycle(result, has_flag(result, FaultFlag.CHAMBER_STALE))
+    last_s = last_frame_before(result, "chamber", T_FAULT_S + 1e-6)
+    assert 0 <= stale <= index_at(result, last_s + result.cfg.timeouts.chamber_pressures_s) + 1
+    assert int(result.series["state"][stale]) == S.FALLBACK
     assert_safe(result)

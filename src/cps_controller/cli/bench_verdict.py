@@ -39,12 +39,18 @@ RELAXED_SETTINGS: tuple[str, ...] = (
     "timeouts.chamber_pressures_ms=1000", "timeouts.joystick_ms=1000",
     "runtime.safe_after_overruns=1000", "faults.plausibility_checks=false",
     "plant.driver_timeout_ms=250",
+    # a host stall of the controller (up to ~200 ms seen) is otherwise a stall fault: SAFE and
+    # the restart interlock, not the scenario's states
+    "runtime.stall_ms=1000",
+    # each weakens a protection (config/safety.py): acknowledged, as `run` requires
+    'unsafe.acknowledge=["timeouts.chamber_pressures_ms", "timeouts.joystick_ms", '
+    '"runtime.safe_after_overruns", "faults.plausibility_checks", "runtime.stall_ms"]',
 )
 
 #: Faults a stall of any process raises by itself: inputs older than their time-out (and the
 #: joystick latch that follows a stale joystick), the consecutive-overrun fault.
 STALL_FAULTS = frozenset({"CHAMBER_STALE", "JOYSTICK_STALE", "SUPPLY_FAULT", "RUNTIME_FAULT",
-                          "LATCHED"})
+                          "LATCHED", "STALL"})
 #: Faults of the hydraulics that follow when the simulated machine itself fell behind (missed
 #: slots) or its valve drivers timed out: pressures and motion then differ from what the
 #: controller commanded. Never explained by the host: sensor, E2E and joystick-range faults.

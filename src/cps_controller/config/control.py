@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -276,6 +277,12 @@ class FaultsConfig(_Model):
         default=True,
         description="after power-up, stay in O until a valid joystick frame shows neutral",
     )
+    restart_neutral_ms: float = Field(
+        default=100.0, ge=0, le=10_000,
+        description="restart interlock: after any stop that closed the valves (SAFE, joystick "
+        "stale or invalid, enable released, a stall or bus fault) no valve opens until fresh, "
+        "valid joystick frames have shown neutral with enable held for this long",
+    )
     chamber_e2e_fault_frames: int = Field(
         default=3, ge=1, le=1000,
         description="consecutive rejected chamber frames that mark both chamber sensors faulty",
@@ -350,6 +357,21 @@ class FaultsConfig(_Model):
         default=5.0, ge=0, le=10_000,
         description="no speed-error check this close to an end stop (the rod stops there)",
     )
+    stuck_outlet_reaction: Literal["hold", "safe"] = Field(
+        default="hold",
+        description="an outlet seat (AT, BT) found stuck open while every valve is closed: "
+        "'hold' feeds that chamber through its inlet (PA, PB) at I_max so the load is held "
+        "(core/limp_home.py), 'safe' keeps all valves closed (the load sinks)",
+    )
+    stuck_outlet_band_bar: float = Field(
+        default=10.0, gt=0, le=100,
+        description="stuck outlet: the closed chamber this far below p_T (it expands: the rod "
+        "moves towards the draining chamber) while the draining one is this far above p_T",
+    )
+    stuck_outlet_persist_ms: float = Field(
+        default=30.0, gt=0, le=10_000,
+        description="how long the stuck-outlet pattern must last with every valve closed",
+    )
 
     @model_validator(mode="after")
     def _range_ordered(self) -> FaultsConfig:
@@ -386,6 +408,11 @@ class TransitionsConfig(_Model):
         default=9.0, ge=0, le=1000, description="both valves of a chamber open"
     )
     opening_ramp_ms: float = Field(default=30.0, ge=0, le=10_000, description="metering ramp-in")
+    max_switch_rate_hz: float = Field(
+        default=20.0, gt=0, le=1000,
+        description="a seat valve opens at most this often (core/switch_rate.py): a flapping "
+        "joystick cannot switch it faster; closing is never delayed",
+    )
 
     @property
     def force_hysteresis_n(self) -> float:

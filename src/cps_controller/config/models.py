@@ -29,6 +29,7 @@ from cps_controller.config.shell import (
     LoggingConfig,
     PlantConfig,
     RuntimeConfig,
+    UnsafeConfig,
 )
 
 
@@ -50,6 +51,7 @@ class CpsConfig(_Model):
     cycle: CycleConfig = Field(default_factory=CycleConfig)
     runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
     logging: LoggingConfig = Field(default_factory=LoggingConfig)
+    unsafe: UnsafeConfig = Field(default_factory=UnsafeConfig)
     plant: PlantConfig | None = None
     base_dir: Path = Field(default=Path("."), exclude=True, description="set by the loader")
 
@@ -70,6 +72,10 @@ class CpsConfig(_Model):
                     f"dither.amplitude_ma = {self.dither.amplitude_ma} exceeds half the "
                     f"proportional range ({0.5 * span_ma:.0f} mA)"
                 )
+        if self.runtime.stall_ms < 2.0 * self.cycle.period_ms:
+            raise ValueError(
+                f"runtime.stall_ms = {self.runtime.stall_ms} must be at least two cycles "
+                f"({2.0 * self.cycle.period_ms:g} ms): a normal cycle's gap is up to one")
         if self.runtime.warm_up_us * 1e-3 >= self.cycle.period_ms:
             raise ValueError(
                 f"runtime.warm_up_us = {self.runtime.warm_up_us} must be shorter than one cycle "

@@ -10,6 +10,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from cps_controller.config.control import _Model
+from cps_controller.config.safety import check_acknowledgements
 from cps_controller.units import BAR_TO_PA
 
 
@@ -126,6 +127,15 @@ class RuntimeConfig(_Model):
     cpu_affinity: list[int] = Field(default_factory=list)
     lock_memory: bool = True
     stats_interval_s: float = Field(default=10.0, gt=0, le=86_400)
+    # A gap this long since the last completed cycle is a stall (a frozen process): SAFE, and
+    # the frames queued meanwhile are stale (runtime/executor.py). Default 4 periods of 1.5 ms;
+    # at least 2 periods (CpsConfig checks).
+    stall_ms: float = Field(default=6.0, gt=0, le=60_000)
+    # The persistent fault memory (runtime/fault_store.py; ``cps-controller faults``): each
+    # fault's first/last occurrence, count and state. None: kept in memory only. On a machine:
+    # /var/lib/cps-controller/faults.json (docs/deployment.md).
+    fault_memory_file: Path | None = None
+    fault_memory_min_interval_s: float = Field(default=1.0, ge=0, le=3600)
 
 
 class LoggingConfig(_Model):
@@ -171,3 +181,15 @@ class PlantConfig(_Model):
     def bulk_modulus_pa(self) -> float:
         return self.bulk_modulus_bar * BAR_TO_PA
 
+
+
+class UnsafeConfig(_Model):
+    """``[unsafe]``: the settings of this file that weaken a safety function, acknowledged by
+    name (config/safety.py lists them and the protection each loses)."""
+
+    acknowledge: list[str] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _known(self) -> UnsafeConfig:
+        check_acknowledgements(self.acknowledge)
+        return self

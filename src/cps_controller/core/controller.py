@@ -18,15 +18,29 @@ reads and returns, and lives in the module named:
    force bands at this cycle's supply;
 4. transitions (:meth:`Controller._transitions_stage`, transitions.py): the state. SAFE
    (external fault, chamber fault with policy "safe", hydraulic plausibility) > O (joystick
-   stale, invalid or not enabled, the restart lock after a SAFE, or the first chamber frame
-   still awaited: all valves closed) > FALLBACK (chamber fault, policy "fallback") > the
-   Table 1 state chosen by transition management. A reversal of the valve pattern (also into,
-   out of or within FALLBACK) passes one cycle with all four valves closed;
+   stale, invalid or not enabled, the restart interlock, or the first chamber frame still
+   awaited: all valves closed) > FALLBACK (chamber fault, policy "fallback") > the Table 1
+   state chosen by transition management. A reversal of the valve pattern (also into, out of
+   or within FALLBACK) passes one cycle with all four valves closed.
+   The restart interlock (ISO 13849-1, 5.2.3: no unexpected restart): every stop that closed
+   the valves - SAFE (whatever caused it: a stall, a bus error, overruns, a fault), the
+   joystick stale or invalid, enable released - arms it, and while it is armed no valve opens
+   (state O, flag LATCHED) until fresh, valid joystick frames have shown neutral *with enable
+   held* for ``restart_neutral_cycles`` consecutive cycles. Enable pressed with the lever
+   deflected never moves; an old frame that reappears after a release (its counter may well
+   pass) cannot move either, because the release armed the interlock. Power-up arms it too
+   (``faults.neutral_at_start``);
 5. metering (currents.py, metering.py): the four currents of that state: fully open valves
    I_max, the metering valve by the characteristic's inverse with ramp-in, the coupled edges of
    Eqs. 4-5 in FALLBACK, 0 mA for closed. A supply-side metering valve without pressure drop
    (chamber at or above p_S) gets 0 mA so the seat holds the load;
+   then limp-home (limp_home.py): with every valve closed, an outlet seat stuck open under an
+   overrunning load (the chamber at p_T, the other below it) holds the load through that
+   chamber's inlet in SAFE (LIMP_HOME) until the controller restarts;
 6. crossover (crossover.py): per chamber, the old valve held open while its partner takes over;
+   then the switching rate (switch_rate.py): a valve opens at most once per
+   ``switch_interval_cycles``, an earlier opening is held at 0 mA (SWITCH_RATE); closing is
+   never delayed;
 7. dither (dither.py): on currents strictly inside (0, I_max);
 8. outputs (:meth:`Controller._events` and the end of ``step``): the command, the events
    (``state_changed``, ``plausibility_fault``, ``crossover_started`` / ``crossover_ended``,
@@ -63,19 +77,23 @@ from cps_controller.core.flags import (
     JOYSTICK_INVALID,
     JOYSTICK_STALE,
     LATCHED,
+    LIMP_HOME,
     NAMES,
     RUNTIME_FAULT,
     SENSOR_A,
     SENSOR_B,
+    SWITCH_RATE,
 )
 from cps_controller.core.force import ForceBands, force_bands, load_force_n
 from cps_controller.core.joystick import JoystickMap
+from cps_controller.core.limp_home import AT, LimpHome
 from cps_controller.core.metering import Meter
 from cps_controller.core.params import CoreParams, FaultExit, SensorFaultPolicy
 from cps_controller.core.plausibility import Plausibility
 from cps_controller.core.quadrant import STATE_FALLBACK, STATE_O, STATE_SAFE, STATE_TABLE
 from cps_controller.core.state import CoreState, StepResult
 from cps_controller.core.supervision import ChamberFilter, Supervisor
+from cps_controller.core.switch_rate import limit_openings
 from cps_controller.core.transitions import TransitionManager
 from cps_controller.core.types import ControlState, Event, Inputs, Outputs
 from cps_controller.hydraulics.valve_map import ValveCharacteristicModel
@@ -93,6 +111,9 @@ _NO_EVENTS: tuple[Event, ...] = ()
 _NO_PLAUSIBILITY: Final[tuple[int, float, float, Event | None]] = (0, 0.0, 0.0, None)
 _NO_CROSSOVER: Final[tuple[Event | None, Event | None]] = (None, None)
 _NAN: Final = math.nan
+_ALL_CLOSED: Final = (0.0, 0.0, 0.0, 0.0)
+_NOT_HELD: Final = 4  # added to CoreState.limp_valve: found, but feeding cannot hold the load
+_LIMP_FLAGS: Final = LIMP_HOME | HYDRAULIC_PLAUSIBILITY
 _new_tuple = tuple.__new__
 
 
@@ -125,12 +146,17 @@ class Controller:
         self._exit_latched = params.fault_exit is FaultExit.LATCHED
         self._recovery_cycles = params.recovery_cycles
         self._neutral_at_start = params.neutral_at_start
+        self._restart_cycles = params.restart_neutral_cycles
         self._policy_safe = params.chamber_sensor_policy is SensorFaultPolicy.SAFE
         self._v_fallback = params.fallback_max_velocity_m_s
         self._transitions = TransitionManager(params, characteristic)
         self._currents = Currents(params, meter, self._transitions.ramp_cycles)
+        self._limp = LimpHome(params)
+        self._limp_hold = self._limp.hold
+        self._position_timeout_s = params.position_timeout_s
         self._crossover = Crossover(params)
         self._xo_cycles = self._crossover.cycles
+        self._switch_interval = params.switch_interval_cycles
         self._dither = Dither(params.dither_waveform, params.dither_period_cycles,
                               params.dither_amplitude_ma, self._i_max, params.dither_enabled)
         # The configured supply is what the step uses unless a plausible measured one is
@@ -163,12 +189,13 @@ class Controller:
         return self._plaus
 
     def initial_state(self) -> CoreState:
-        """Standstill, all valves closed, no fault memory, restart lock set.
+        """Standstill, all valves closed, no fault memory, restart interlock armed.
 
-        The lock means a controller that powers up (or is restarted by systemd) while the
-        joystick is deflected does not move the drive: it waits in O, flagging LATCHED, until a
-        valid joystick frame shows neutral - the usual machine-safety rule for start-up
-        (``faults.neutral_at_start``, on by default).
+        The interlock means a controller that powers up (or is restarted by systemd) while the
+        joystick is deflected does not move the drive: it waits in O, flagging LATCHED, until
+        valid joystick frames have shown neutral with enable held for ``restart_neutral_ms`` -
+        the usual machine-safety rule for start-up (``faults.neutral_at_start``, on by
+        default).
         """
         return CoreState(restart_lock=self._neutral_at_start)
 
@@ -202,7 +229,7 @@ class Controller:
         # 4. transitions
         safe = (external_active or external_latched or (sensor_fault and self._policy_safe)
                 or latched)
-        new, v_d, direction, restart_lock, mode_flags = self._transitions_stage(
+        new, v_d, direction, restart_lock, neutral_run, mode_flags = self._transitions_stage(
             state, v_cmd, enable_now, neutral, awaiting, sensor_fault, safe, latched, force, bands)
         # 5. metering
         if direction == 0:
@@ -212,6 +239,35 @@ class Controller:
         else:
             currents = self._currents.table1(state, new, v_d, p_a, p_b, p_s, p_t, force, bands)
         c_pa, c_at, c_pb, c_bt, metering, meter_valve, saturated, no_dp, meter_flags = currents
+        # 5b. limp-home (limp_home.py): looked for only while every valve was and stays closed
+        limp_run, limp_valve = 0, state.limp_valve
+        if limp_valve < 0 and direction == 0 and not (chamber_fault or awaiting) and (
+                state.currents_ma == _ALL_CLOSED):
+            velocity = (inputs.velocity_m_s if inputs.position_age_s <= self._position_timeout_s
+                        else _NAN)
+            limp_run, limp_valve = self._limp.detect(state.limp_run, p_a, p_b, p_t, velocity)
+            if limp_valve >= 0:
+                # Fed through its inlet, the draining chamber settles about halfway between
+                # p_S and p_T (two equal seats fully open); a load that needs more cannot be
+                # held that way: SAFE, every valve closed (limp_valve + NOT_HELD).
+                load_pa = p_a if limp_valve == AT else p_b
+                holds = self._limp_hold and load_pa < 0.5 * (p_s + p_t)
+                if not holds:
+                    limp_valve += _NOT_HELD
+                plaus_event = Event(cycle, "stuck_outlet", {
+                    "valve": "AT" if limp_valve % _NOT_HELD == AT else "BT",
+                    "reaction": "hold" if holds else "safe",
+                    "load_pressure_pa": load_pa,
+                    "feed_pressure_pa": 0.5 * (p_s + p_t)})  # fmt: skip
+        if limp_valve >= 0:
+            new, v_d, direction, mode_flags = STATE_SAFE, 0.0, 0, _LIMP_FLAGS
+            c_pa = c_at = c_pb = c_bt = metering = 0.0
+            meter_valve, saturated, no_dp, meter_flags = -1, False, False, 0
+            if limp_valve < _NOT_HELD:  # feed the draining chamber through its inlet
+                if limp_valve == AT:
+                    c_pa = self._i_max
+                else:
+                    c_pb = self._i_max
         flags |= mode_flags | meter_flags
         # 6. crossover, only with a window open or a change of state: within one state each
         # chamber has one valve with current at most, and FALLBACK reverses via a closed cycle
@@ -224,6 +280,17 @@ class Controller:
                                         xo_a_left, xo_b, xo_b_left, cycle))
             if xo_a >= 0 or xo_b >= 0:
                 flags |= CROSSOVER
+        # 6b. switching rate (switch_rate.py): an opening too soon after the last is held back
+        # (called only in a cycle in which a valve opens: a call costs a dozen comparisons)
+        opened_at = state.opened_at
+        b_pa, b_at, b_pb, b_bt = state.currents_ma
+        if ((c_pa > 0.0 and b_pa == 0.0) or (c_at > 0.0 and b_at == 0.0)
+                or (c_pb > 0.0 and b_pb == 0.0) or (c_bt > 0.0 and b_bt == 0.0)):
+            c_pa, c_at, c_pb, c_bt, opened_at, held = limit_openings(
+                cycle, self._switch_interval, state.currents_ma, opened_at,
+                c_pa, c_at, c_pb, c_bt)
+            if held:
+                flags |= SWITCH_RATE
         # 7. dither, only strictly inside (0, I_max) (most currents are 0 or I_max); 8. outputs
         dither = self._dither
         i_max = self._i_max
@@ -250,6 +317,7 @@ class Controller:
             xo_a, xo_a_left, xo_b, xo_b_left, e2e_run, restart_lock, direction,
             h_a1, h_a2, h_b1, h_b2, fz_a_vd, fz_a_state, fz_a_run, fz_b_vd, fz_b_state, fz_b_run,
             valve_run, against_m, error_m, v_ref + self._lag_gain * (v_d - v_ref), latched,
+            neutral_run, limp_run, limp_valve, opened_at,
         ))  # fmt: skip
         result: StepResult = _new_tuple(StepResult, (next_state, outputs, events))
         return result
@@ -373,27 +441,39 @@ class Controller:
         latched: bool,
         force: float,
         bands: ForceBands,
-    ) -> tuple[ControlState, float, int, bool, int]:
+    ) -> tuple[ControlState, float, int, bool, int, int]:
         """Stage 4, transitions: this cycle's state and the direction of its valve pattern.
 
-        Reads last cycle's state, dwell, direction, metering verdicts and restart lock from
-        ``state``, this cycle's v_d (m/s), enable, neutral, the start-up wait, the fault modes
-        (``safe``: SAFE is due; ``latched``: by hydraulic plausibility), F (N) and the bands.
-        Returns (state, v_d in m/s as reported and metered, direction +1 / -1 / 0 (every valve
-        closed), the restart lock, LATCHED / HYDRAULIC_PLAUSIBILITY bits).
+        Reads last cycle's state, dwell, direction, metering verdicts, restart interlock and
+        its run of neutral cycles from ``state``, this cycle's v_d (m/s), enable (usable and
+        pressed), neutral, the start-up wait, the fault modes (``safe``: SAFE is due;
+        ``latched``: by hydraulic plausibility), F (N) and the bands. Returns (state, v_d in
+        m/s as reported and metered, direction +1 / -1 / 0 (every valve closed), the restart
+        interlock, its run of neutral cycles, LATCHED / HYDRAULIC_PLAUSIBILITY bits).
         """
         if safe:
-            return STATE_SAFE, 0.0, 0, True, HYDRAULIC_PLAUSIBILITY | LATCHED if latched else 0
+            return (STATE_SAFE, 0.0, 0, True, 0,
+                    HYDRAULIC_PLAUSIBILITY | LATCHED if latched else 0)
         flags = 0
         restart_lock = state.restart_lock
+        neutral_run = 0
         if restart_lock:
-            # After a SAFE nothing moves until the operator has let go of the joystick.
-            if neutral:
-                restart_lock = False
+            # Nothing moves until the operator has held enable with the lever in neutral for
+            # restart_neutral_cycles: a deflection or a release starts the count again. LATCHED
+            # says the interlock holds against the operator (deflected, released, no usable
+            # frame), not while the count of a neutral, enabled joystick runs.
+            if enable_now and neutral:
+                neutral_run = state.neutral_run + 1
+                if neutral_run >= self._restart_cycles:
+                    restart_lock = False
+                    neutral_run = 0
             else:
                 flags = LATCHED
-        if restart_lock or not enable_now or awaiting:
-            return STATE_O, v_cmd, 0, restart_lock, flags
+        if not enable_now:
+            # a stop that closes the valves (released, stale or invalid joystick) arms it
+            return STATE_O, v_cmd, 0, True, 0, flags
+        if restart_lock or awaiting:
+            return STATE_O, v_cmd, 0, restart_lock, neutral_run, flags
         if sensor_fault:
             v_d = max(-self._v_fallback, min(self._v_fallback, v_cmd))
             direction = 0
@@ -401,7 +481,7 @@ class Controller:
                 direction = 1 if v_d > 0.0 else -1
                 if state.direction == -direction:
                     direction = 0  # reversal: one cycle with every valve closed
-            return STATE_FALLBACK, v_d, direction, restart_lock, flags
+            return STATE_FALLBACK, v_d, direction, restart_lock, 0, flags
         previous = state.state
         normal_prev = previous if _NORMAL[previous] else STATE_O
         new = self._transitions.select(
@@ -417,8 +497,8 @@ class Controller:
         if direction != 0 and state.direction == -direction:
             # A reversal the state machine could not see (out of FALLBACK): one cycle of O
             # with every valve closed, as between Table 1 states.
-            return STATE_O, v_cmd, 0, restart_lock, flags
-        return new, v_cmd, direction, restart_lock, flags
+            return STATE_O, v_cmd, 0, restart_lock, 0, flags
+        return new, v_cmd, direction, restart_lock, 0, flags
 
     def _events(
         self,

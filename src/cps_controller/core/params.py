@@ -115,6 +115,9 @@ class CoreParams:
     fallback_beta: float  #: xi_PB = beta xi_AT retracting (Eq. 5), (0, 10]
     fallback_max_velocity_m_s: float  #: |v_d| limit in FALLBACK, > 0
     neutral_at_start: bool  #: after power-up, O until a valid frame shows the joystick neutral
+    #: restart interlock: cycles (at least restart_neutral_ms, >= 1) of neutral with enable held
+    #: on fresh, valid frames before a valve may open after a stop (core/controller.py)
+    restart_neutral_cycles: int
 
     # --- hydraulic plausibility (core/plausibility.py) ---
     plausibility_checks: bool  #: valve-line and motion checks on
@@ -129,6 +132,11 @@ class CoreParams:
     position_min_m: float  #: the speed-error check runs strictly inside
     position_max_m: float  #: (position_min_m, position_max_m): away from the end stops
 
+    # --- limp-home for a stuck-open outlet seat (core/limp_home.py) ---
+    limp_home_enabled: bool  #: "hold": feed the draining chamber; False: SAFE, all closed
+    limp_band_pa: float  #: the draining chamber within this of p_T, the other this far below
+    limp_persist_cycles: int  #: cycles (at least stuck_outlet_persist_ms, >= 1) of the pattern
+
     # --- transition management (core/transitions.py, core/crossover.py) ---
     transitions_enabled: bool  #: off: the paper's unmanaged switching
     rapid_mode_enabled: bool  #: I_R may be chosen
@@ -136,3 +144,6 @@ class CoreParams:
     dwell_cycles: int  #: cycles (at least min_dwell_ms) before a change between moving states
     crossover_cycles: int  #: cycles (at most crossover_ms) both valves of a chamber may be open
     ramp_cycles: int  #: cycles (nearest to opening_ramp_ms) of the metering ramp-in
+    #: cycles (at least 1 / max_switch_rate_hz, >= 1) from one opening of a valve to the next;
+    #: 1 (no limit) with transition management off
+    switch_interval_cycles: int

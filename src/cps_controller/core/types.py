@@ -34,7 +34,12 @@ class SensorStatus(IntEnum):
 
 
 class FaultFlag(IntFlag):
-    """Bits of ``CPS_Status.FaultFlags``; each fault has its own bit."""
+    """Fault bits; each fault has its own bit.
+
+    Bits 0..15 are ``CPS_Status.FaultFlags`` (16 bits, the status frame is full); the bits
+    from 16 up are the runtime's and the newer faults' (each also raises one of the low bits
+    the status frame shows, as its comment says).
+    """
 
     NONE = 0
     JOYSTICK_STALE = 1 << 0
@@ -64,6 +69,17 @@ class FaultFlag(IntFlag):
     # The ``plausibility_fault`` event names the check and the suspect valves
     HYDRAULIC_PLAUSIBILITY = 1 << 14
     CROSSOVER = 1 << 15  # both valves of one chamber open (bounded window)
+    # set by the runtime: the gap since the last completed cycle exceeded runtime.stall_ms
+    # (a frozen process, a VM stall): SAFE, always with RUNTIME_FAULT (the status frame's bit)
+    STALL = 1 << 16
+    # an outlet seat (AT or BT) is stuck open under an overrunning load: found with every valve
+    # closed, from the pressures (core/limp_home.py); SAFE with that chamber's inlet held open
+    # so the load is held, until the controller is restarted; always with
+    # HYDRAULIC_PLAUSIBILITY (the status frame's bit)
+    LIMP_HOME = 1 << 17
+    # transition management: a valve's opening held back (0 mA) because it opened less than
+    # 1 / max_switch_rate_hz ago (core/switch_rate.py); the drive is not stopped for it
+    SWITCH_RATE = 1 << 18
 
 
 NAN = math.nan

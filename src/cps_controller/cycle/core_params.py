@@ -81,6 +81,8 @@ def core_params(cfg: CpsConfig) -> CoreParams:
         fallback_beta=f.fallback_beta,
         fallback_max_velocity_m_s=f.fallback_max_velocity_mm_s * MM_TO_M,
         neutral_at_start=f.neutral_at_start,
+        restart_neutral_cycles=max(1, period.cycles(f.restart_neutral_ms * MS_TO_S,
+                                                    "at_least")),
         plausibility_checks=f.plausibility_checks,
         plausibility_settle_cycles=period.cycles(
             f.plausibility_settle_t_v * valves.response_time_s, "at_least"),
@@ -94,10 +96,17 @@ def core_params(cfg: CpsConfig) -> CoreParams:
         error_travel_m=f.motion_error_travel_mm * MM_TO_M,
         position_min_m=margin_m,
         position_max_m=cyl.stroke_m - margin_m,
+        limp_home_enabled=f.stuck_outlet_reaction == "hold",
+        limp_band_pa=f.stuck_outlet_band_bar * BAR_TO_PA,
+        limp_persist_cycles=max(1, period.cycles(f.stuck_outlet_persist_ms * MS_TO_S,
+                                                 "at_least")),
         transitions_enabled=t.enabled,
         rapid_mode_enabled=t.rapid_mode_enabled,
         hysteresis_n=t.force_hysteresis_n,
         dwell_cycles=_ms_cycles(t.min_dwell_ms, period, "at_least"),
         crossover_cycles=_ms_cycles(t.crossover_ms, period, "at_most"),
         ramp_cycles=_ms_cycles(t.opening_ramp_ms, period, "nearest"),
+        # part of transition management: off (1, no limit) with the paper's unmanaged switching
+        switch_interval_cycles=max(1, period.cycles(1.0 / t.max_switch_rate_hz, "at_least"))
+        if t.enabled else 1,
     )

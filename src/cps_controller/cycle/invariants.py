@@ -10,7 +10,12 @@ Invariants:
   ``FaultFlag.CROSSOVER`` (the bounded cross-over window);
 - valves that Table 1 closes in the reported state are at exactly 0 mA (outside cross-over);
 - no valve is energised while the joystick is stale, not enabled, its deflection is not a
-  number within +-100.5 %, or the state is O / SAFE;
+  number within +-100.5 %, or the state is O / SAFE; the one exception is limp-home
+  (``FaultFlag.LIMP_HOME`` in SAFE: an outlet seat stuck open): then one inlet valve, PA or PB,
+  alone may be open, whatever the joystick (it holds the load);
+- a seat valve opens (0 mA -> any current) at most once per 1 / ``max_switch_rate_hz``
+  (rounded up to whole cycles): the bounded switching rate of transition management (not
+  checked with ``transitions.enabled = false``, the paper's unmanaged switching);
 - frames the controller produces (:meth:`InvariantChecker.check_frame`): ``CPS_Status`` at its
   period (consecutive status frames floor(P/T) or ceil(P/T) cycles apart, never more than
   ceil(P/T) cycles without one), every output group's alive counter (where its message has
@@ -51,6 +56,7 @@ MAX_EXAMPLES = 20
 #: Deflection beyond which a joystick reading is invalid (%; the DBC's +-100 plus rounding).
 DEFLECTION_VALID_PERCENT = 100.5
 _CROSSOVER = int(FaultFlag.CROSSOVER)
+_LIMP_HOME = int(FaultFlag.LIMP_HOME)
 _COUNTER_MASK = 0xF  # the contract's alive counter: the low nibble of byte 1
 _EXTENDED_FLAG = 1 << 29  # canio.ids.EXTENDED_FLAG (the cycle layer does not import canio)
 
@@ -80,6 +86,12 @@ class InvariantChecker:
         self._overlap_a = 0
         self._overlap_b = 0
         self._previous_currents: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        # the switching rate: cycles from one opening of a valve to its next, and when each
+        # valve last opened
+        self._open_gap = max(1, math.ceil(
+            1e9 / (cfg.transitions.max_switch_rate_hz * period_ns) - 1e-9)
+        ) if cfg.transitions.enabled else 1
+        self._opened_at = [-(1 << 30)] * 4
         status_ns = round(cfg.can.status_period_ms * 1e6)
         self._status_min_gap = max(1, status_ns // period_ns)
         self._status_max_gap = max(1, -(-status_ns // period_ns))
@@ -206,6 +218,8 @@ class InvariantChecker:
         elif overlap_a or overlap_b:
             return self._check_full(cycle, inputs, outputs)
         state = outputs.state
+        if outputs.fault_flags & _LIMP_HOME:
+            return self._check_full(cycle, inputs, outputs)
         closed = CLOSED_IN_STATE.get(state)
         if closed is None:
             return self._check_full(cycle, inputs, outputs)
@@ -221,6 +235,9 @@ class InvariantChecker:
             deflection = inputs.deflection_percent
             if not (inputs.enable and inputs.joystick_age_s <= self._joystick_timeout_s
                     and -DEFLECTION_VALID_PERCENT <= deflection <= DEFLECTION_VALID_PERCENT):
+                return self._check_full(cycle, inputs, outputs)
+            if ((pa and previous[0] == 0.0) or (at and previous[1] == 0.0)
+                    or (pb and previous[2] == 0.0) or (bt and previous[3] == 0.0)):
                 return self._check_full(cycle, inputs, outputs)
         self._overlap_a = overlap_a
         self._overlap_b = overlap_b
@@ -249,7 +266,15 @@ class InvariantChecker:
                                   f"at most {self._max_crossover_cycles} allowed")
         closed = CLOSED_IN_STATE.get(outputs.state)
         previous = self._previous_currents
-        if closed is None:
+        limp = bool(outputs.fault_flags & _LIMP_HOME)
+        if limp:
+            # limp-home: SAFE with PA alone or PB alone open (or all closed), nothing else
+            if outputs.state is not ControlState.SAFE or at or bt or (pa and pb):
+                self._violate(cycle, "limp_home_pattern",
+                              f"PA/AT/PB/BT = {currents} mA in {outputs.state.name}: limp-home "
+                              f"is SAFE with one inlet (PA or PB) at most")
+            closed = None
+        elif closed is None:
             self._violate(cycle, "unknown_state", f"state = {outputs.state!r}")
         else:
             for name, must_close, current, before_ma in zip(VALVES, closed, currents, previous,
@@ -263,6 +288,16 @@ class InvariantChecker:
         if outputs.state is ControlState.FALLBACK and not crossover and (pa or bt) and (at or pb):
             self._violate(cycle, "fallback_pattern",
                           f"PA/AT/PB/BT = {currents} mA: FALLBACK meters PA+BT or PB+AT, not both")
+        opened_at = self._opened_at
+        for index, (name, current, before_ma) in enumerate(
+                zip(VALVES, currents, previous, strict=True)):
+            if current > 0.0 and before_ma == 0.0:
+                gap = cycle - opened_at[index]
+                if gap < self._open_gap:
+                    self._violate(cycle, "switch_rate",
+                                  f"{name} opened {gap} cycles after its last opening, at "
+                                  f"least {self._open_gap} required")
+                opened_at[index] = cycle
         self._previous_currents = currents
         deflection = inputs.deflection_percent
         joystick_ok = (
@@ -270,7 +305,7 @@ class InvariantChecker:
             and inputs.joystick_age_s <= self._joystick_timeout_s
             and -DEFLECTION_VALID_PERCENT <= deflection <= DEFLECTION_VALID_PERCENT
         )
-        if not joystick_ok and any(c != 0.0 for c in currents):
+        if not joystick_ok and not limp and any(c != 0.0 for c in currents):
             self._violate(cycle, "energised_without_joystick",
                           f"currents {currents} mA with joystick enable={inputs.enable} "
                           f"age={inputs.joystick_age_s:.4f} s deflection={deflection} %")

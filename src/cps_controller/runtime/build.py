@@ -19,6 +19,7 @@ from cps_controller.cycle.parts import build_cycle_parts
 from cps_controller.cycle.protocols import BusLike
 from cps_controller.runtime.clock import Clock, MonotonicClock
 from cps_controller.runtime.executor import CyclicExecutor
+from cps_controller.runtime.fault_store import FaultStore
 from cps_controller.runtime.service import ControllerService, SdNotifier, ServiceTiming
 from cps_controller.runtime.stats import MAX_CAPACITY, CycleStats
 
@@ -34,6 +35,8 @@ class LoopSettings:
     stats_interval_ns: int
     stats_capacity: int
     warm_up_lead_ns: int = 0
+    stall_after_ns: int = 0
+    stall_hold_cycles: int = 1
 
     @classmethod
     def from_config(cls, cfg: CpsConfig) -> LoopSettings:
@@ -48,6 +51,9 @@ class LoopSettings:
             stats_interval_ns=stats_interval_ns,
             stats_capacity=capacity,
             warm_up_lead_ns=round(cfg.runtime.warm_up_us * 1e3),
+            stall_after_ns=round(cfg.runtime.stall_ms * 1e6),
+            # long enough that one CPS_Status frame shows the stall
+            stall_hold_cycles=math.ceil(cfg.can.status_period_ms * 1e6 / period_ns) + 1,
         )
 
 
@@ -62,6 +68,8 @@ def make_executor(cfg: CpsConfig, clock: Clock | None = None) -> CyclicExecutor:
         CycleStats(settings.stats_capacity),
         settings.stats_interval_ns,
         warm_up_lead_ns=settings.warm_up_lead_ns,
+        stall_after_ns=settings.stall_after_ns,
+        stall_hold_cycles=settings.stall_hold_cycles,
     )
 
 
@@ -103,6 +111,8 @@ def build_service(
     first_bus = bus if bus is not None else reopen()
     env = os.environ if environ is None else environ
     input_port = parts.input_port
+    memory = cfg.runtime.fault_memory_file
+    store = None if memory is None else FaultStore(memory).load()
     return ControllerService(
         make_executor(cfg, clock),
         parts.controller,
@@ -113,4 +123,6 @@ def build_service(
         service_timing(cfg, environ),
         notifier=SdNotifier(env.get("NOTIFY_SOCKET")),
         input_counters=lambda: input_port.counters,
+        fault_store=store,
+        fault_min_interval_s=cfg.runtime.fault_memory_min_interval_s,
     )

@@ -16,6 +16,15 @@ Faults inside the cycle never raise (a fault is a flag, a safe output and a coun
   that delay for as long as it fails; the core keeps stepping meanwhile.
 - an exception from the port or the core (a bug) is counted and logged, and the cycle sends
   zero currents (all valves closed: the seat valves hold the load).
+- a stall (the executor saw a gap since the last completed cycle beyond ``runtime.stall_ms``,
+  ``Tick.stall_gap_ns`` > 0) is logged (``stall_detected``) and its STALL | RUNTIME_FAULT bits
+  reach the core (SAFE). The frames that queued up during the gap are stale: received frames
+  carry no timestamp on the loop's clock (python-can stamps them on the wall clock of the
+  backend, and the remote backend when they are read), so their age cannot be judged, and a
+  frame read now would look fresh. So every frame drained from the stall on is dropped
+  (``stale_frames_dropped``) until a drain finds the queue empty (a drain below the cap):
+  the backlog, up to ``max_frames_per_cycle`` per cycle, is gone, and the inputs' ages run on
+  meanwhile. The restart after the stall is the core's restart interlock.
 
 On stop (SIGTERM/SIGINT via :meth:`ControllerService.request_stop`) the loop ends after the
 current cycle, and :meth:`ControllerService.shutdown` sends all-zero currents and a final status.
@@ -43,6 +52,7 @@ from cps_controller.cycle.protocols import (
 )
 from cps_controller.cycle.schedule import PeriodicSchedule
 from cps_controller.runtime.executor import CyclicExecutor, ExecutorCounters, Tick
+from cps_controller.runtime.fault_store import FaultStore, FaultWriter
 from cps_controller.runtime.stats import CycleStats
 
 log = structlog.get_logger("cps_controller.runtime")
@@ -58,6 +68,9 @@ WARM_UP_GUARD_NS = 20_000
 
 SAFE_OUTPUTS = Outputs(state=ControlState.SAFE)
 """All four currents 0 mA: every seat valve closed, the load held."""
+
+#: Flags that say what the drive does, not that something is wrong: not in the fault memory.
+NOT_FAULTS = frozenset({"crossover", "metering_saturated", "no_pressure_drop", "latched"})
 
 
 @dataclass(slots=True)
@@ -75,6 +88,7 @@ class ServiceCounters:
     warm_up_errors: int = 0
     warm_up_steps_left_out: int = 0  # warm-ups whose core step would not have fitted
     frames_discarded_at_start: int = 0  # queued before the first cycle (discard_backlog)
+    stale_frames_dropped: int = 0  # frames queued during a stall, dropped unread
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,6 +175,8 @@ class ControllerService(Generic[StateT]):
         timing: status period, reopen delay, drain cap, watchdog.
         notifier: sd_notify channel (READY, WATCHDOG, STOPPING), optional.
         input_counters: a callable returning the input port's counters, for the stats line.
+        fault_store: the persistent fault memory, fed from the core's fault events and saved
+            by its own writer thread (runtime/fault_store.py), optional.
     """
 
     def __init__(
@@ -174,6 +190,8 @@ class ControllerService(Generic[StateT]):
         timing: ServiceTiming,
         notifier: SdNotifier | None = None,
         input_counters: Callable[[], object] | None = None,
+        fault_store: FaultStore | None = None,
+        fault_min_interval_s: float = 1.0,
     ) -> None:
         self.executor = executor
         self.clock = executor.clock
@@ -186,6 +204,9 @@ class ControllerService(Generic[StateT]):
         self.notifier = notifier
         self.input_counters = input_counters
         self.counters = ServiceCounters()
+        self.fault_store = fault_store
+        self._fault_writer = (None if fault_store is None
+                              else FaultWriter(fault_store, fault_min_interval_s))
         self.state: StateT = controller.initial_state()
         self.outputs: Outputs = SAFE_OUTPUTS
         self.faults_seen = 0  # every fault bit any cycle reported (the end-of-run summary)
@@ -198,6 +219,7 @@ class ControllerService(Generic[StateT]):
         self._last_cycle_error = ""
         self._shutdown_result: bool | None = None
         self._warm_step_ns = 0  # recent peak of the rehearsed core step's duration, ns
+        self._backlog = False  # frames queued during a stall are still being drained
         executor.on_interval = self._on_interval
 
     # --- life cycle -----------------------------------------------------------------------
@@ -236,6 +258,10 @@ class ControllerService(Generic[StateT]):
         log.info("loop_started", period_us=self.executor.period_ns / 1e3,
                  status_period_ms=self.timing.status_period_ns / 1e6)
         warm_up = self._warm_up if self.executor.warm_up_lead_ns > 0 else None
+        if self.fault_store is not None and self._fault_writer is not None:
+            for note in self.fault_store.notes:
+                log.error("fault_memory_corrupt", note=note)
+            self._fault_writer.start()
         counters = self.executor.run(self._cycle, lambda: self.stop_reason is not None,
                                      max_cycles, warm_up)
         fields = _as_fields(self.counters)
@@ -244,7 +270,7 @@ class ControllerService(Generic[StateT]):
                 fields[f"input_{key}"] = value
         log.info("loop_stopped", reason=self.stop_reason or "max_cycles",
                  cycles=counters.cycles, overruns=counters.overruns,
-                 missed_slots=counters.missed_slots, **fields)
+                 missed_slots=counters.missed_slots, stalls=counters.stalls, **fields)
         return counters
 
     def shutdown(self) -> bool:
@@ -276,6 +302,10 @@ class ControllerService(Generic[StateT]):
         self._close_bus()
         if self.notifier is not None:
             self.notifier.close()
+        if self._fault_writer is not None:
+            self._fault_writer.stop()
+            for error in self._fault_writer.errors:
+                log.error("fault_memory_not_saved", error=error)
         self._shutdown_result = sent
         return sent
 
@@ -295,7 +325,11 @@ class ControllerService(Generic[StateT]):
         try:
             # drain
             frames = self._frames
+            if tick.stall_gap_ns:
+                self._stalled(tick)
             count = self._drain(frames)
+            if self._backlog:
+                count = self._drop_backlog(frames, count)
             t1 = clock.now_ns()
             phase_ns[0] = t1 - t0
             self.executor.stats.frames_drained = count
@@ -378,6 +412,24 @@ class ControllerService(Generic[StateT]):
         except Exception:  # the real cycle meets (and logs) the same fault; count it here
             self.counters.warm_up_errors += 1
 
+    def _stalled(self, tick: Tick) -> None:
+        """The first cycle after a stall: log it; from now on the drained backlog is stale."""
+        self._backlog = True
+        counters = self.executor.counters
+        log.error("stall_detected", slot=tick.slot, gap_ms=tick.stall_gap_ns / 1e6,
+                  stall_ms=self.executor.stall_after_ns / 1e6, stalls=counters.stalls,
+                  missed_slots=counters.missed_slots)
+
+    def _drop_backlog(self, frames: list[can.Message | None], count: int) -> int:
+        """Drop the ``count`` drained frames as stale; the backlog ends with a drain below the
+        cap (the queue was found empty). Returns 0: nothing left to decode."""
+        for index in range(count):
+            frames[index] = None
+        self.counters.stale_frames_dropped += count
+        if count < len(frames):
+            self._backlog = False
+        return 0
+
     def _drain(self, frames: list[can.Message | None]) -> int:
         bus = self.bus
         if bus is None:
@@ -453,8 +505,18 @@ class ControllerService(Generic[StateT]):
             self._send(self.output_port.currents_frame(self.outputs, tick.time_s))
 
     def _log_events(self, events: Sequence[Event]) -> None:
+        store = self.fault_store
         for event in events:
             log.info(event.kind, cycle=event.cycle, **event.fields)
+            if store is not None and event.kind in ("fault_raised", "fault_cleared"):
+                fault = str(event.fields.get("fault", ""))
+                if fault and fault not in NOT_FAULTS:
+                    if event.kind == "fault_raised":
+                        store.record(fault, self.outputs.state.name)
+                    else:
+                        store.cleared(fault)
+                    if self._fault_writer is not None:
+                        self._fault_writer.poke()
 
     def _on_interval(self, stats: CycleStats, counters: ExecutorCounters) -> None:
         """The canonical stats line: once per interval, never per cycle."""
@@ -468,6 +530,7 @@ class ControllerService(Generic[StateT]):
             "warm_ups": counters.warm_ups,
             "warm_ups_skipped": counters.warm_ups_skipped,
             "overrun_fault": self.executor.overrun_fault,
+            "stalls": counters.stalls,
             "state": self.outputs.state.name,
             "fault_flags": int(self.outputs.fault_flags),
             "bus_up": self.bus is not None,

@@ -72,8 +72,10 @@ def run_check(args: argparse.Namespace) -> int:
     import sys
 
     from cps_controller.config import load_config
+    from cps_controller.config.safety import require_acknowledged, weakenings
 
     cfg = load_config(args.file, args.overrides)
+    require_acknowledged(cfg, str(args.file))  # exit 2, naming what protection is lost
     problems = check_mapping(cfg)
     if problems:
         for problem in problems:
@@ -87,6 +89,8 @@ def run_check(args: argparse.Namespace) -> int:
                          indent=2))
         return 0
     print(f"{args.file}: valid ({cfg.name})")
+    for weakening in weakenings(cfg):
+        print(f"  acknowledged unsafe: {weakening.describe()}")
     for section, values in resolved.items():
         if isinstance(values, dict):
             print(f"[{section}]")
