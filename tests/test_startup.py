@@ -49,13 +49,24 @@ def heavy_in(modules: list[str]) -> list[str]:
 
 
 @pytest.mark.parametrize("argv", [("--help",), ("--version",),
-                                  ("config", "check", str(CONFIG))],
-                         ids=["help", "version", "config-check"])
+                                  ("config", "check", str(CONFIG), "--no-dbc")],
+                         ids=["help", "version", "config-check-no-dbc"])
 def test_light_commands_import_no_heavy_module(argv: tuple[str, ...]) -> None:
     status, modules = modules_after(*argv)
     assert status in (0, None)
     assert "cps_controller.cli.main" in modules  # the probe really ran the CLI
     assert heavy_in(modules) == []
+
+
+def test_config_check_loads_the_dbc_but_never_the_plant() -> None:
+    """Plain ``config check`` also checks the [can] mapping against the DBC (issue 14), which
+    needs cantools and the contract (python-can): those it may import, matplotlib and the
+    plant it may not. ``--no-dbc`` (above) is the light check of the parameter file alone."""
+    status, modules = modules_after("config", "check", str(CONFIG))
+    assert status in (0, None)
+    assert "cantools" in {name.split(".")[0] for name in modules}
+    assert [name for name in heavy_in(modules)
+            if name.split(".")[0] not in ("cantools", "can", "numpy")] == []
 
 
 def test_the_probe_sees_a_heavy_import() -> None:

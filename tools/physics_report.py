@@ -45,6 +45,9 @@ MEASURES_ZERO = (
     "transitions.min_dwell_ms=0",
     "transitions.crossover_ms=0",
     "transitions.opening_ramp_ms=0",
+    # the switching-rate limit (issue 16) at its highest: at 1000 Hz it never holds a valve
+    # (at most one opening per 1.5 ms cycle is all a cycle can do)
+    "transitions.max_switch_rate_hz=1000",
 )
 SPIKE_WINDOW_S = 0.15  # a state change's spike: the largest error within this after it
 STEADY_S = 0.15  # "steady": v_d and the state unchanged for at least this long

@@ -14,6 +14,7 @@
 #
 # Usage: tools/socketcan_ci.sh [--no-install] [PYTEST ARGS...]
 #   --no-install   the guest's packages are already there (a developer's second run)
+case "${1:-}" in -h | --help) sed -n '2,/^$/{/^#/!d;s/^# \{0,1\}//;p;}' "$0"; exit 0 ;; esac
 set -euo pipefail
 cd "$(dirname "$0")/.."
 repo=$PWD

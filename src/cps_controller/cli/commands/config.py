@@ -24,6 +24,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="override a value by dotted path, e.g. transitions.enabled=false (repeatable)",
     )
     check.add_argument("--json", action="store_true", help="print the resolved model as JSON")
+    check.add_argument("--no-dbc", action="store_true",
+                       help="check the parameter file alone, without loading the DBC and "
+                       "checking the [can] mapping (fast: imports no CAN library)")
     check.set_defaults(func=run_check)
 
 
@@ -76,7 +79,7 @@ def run_check(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.file, args.overrides)
     require_acknowledged(cfg, str(args.file))  # exit 2, naming what protection is lost
-    problems = check_mapping(cfg)
+    problems = [] if args.no_dbc else check_mapping(cfg)
     if problems:
         for problem in problems:
             print(f"cps-controller config check: error: {args.file}: [can] {cfg.dbc_path.name}: "
