@@ -81,6 +81,14 @@ PortUpdate = tuple[Sequence[tuple[float, ...] | None], Sequence[float | None],
                    Sequence[bool] | None]
 
 
+def _pressure_pair(values: tuple[float, ...] | None) -> tuple[float, float, int, int]:
+    """A pressure message's two pressures (bar -> Pa) and their two sensor statuses, in role
+    order (chamber: A, B; supply: S, T); not yet received: NaN and NOT_AVAILABLE."""
+    if values is None:
+        return _NAN, _NAN, _NOT_AVAILABLE, _NOT_AVAILABLE
+    return values[0] * BAR_TO_PA, values[1] * BAR_TO_PA, int(values[2]), int(values[3])
+
+
 class InputPort:
     """Classifies, checks and decodes received frames; assembles ``Inputs`` per cycle.
 
@@ -302,22 +310,8 @@ class InputPort:
         else:
             deflection = joystick[0]
             enable = joystick[1] >= 0.5
-        if chamber is None:
-            pa = pb = _NAN
-            sa = sb = _NOT_AVAILABLE
-        else:
-            pa = chamber[0] * BAR_TO_PA
-            pb = chamber[1] * BAR_TO_PA
-            sa = int(chamber[2])
-            sb = int(chamber[3])
-        if supply is None:
-            ps = pt = _NAN
-            ss = st = _NOT_AVAILABLE
-        else:
-            ps = supply[0] * BAR_TO_PA
-            pt = supply[1] * BAR_TO_PA
-            ss = int(supply[2])
-            st = int(supply[3])
+        pa, pb, sa, sb = _pressure_pair(chamber)
+        ps, pt, ss, st = _pressure_pair(supply)
         if position is None:
             x_m = v_m_s = _NAN
         else:

@@ -41,25 +41,20 @@ def limit_openings(
             or (c_pb > 0.0 and b_pb == 0.0) or (c_bt > 0.0 and b_bt == 0.0)):
         return c_pa, c_at, c_pb, c_bt, opened_at, False  # no valve opens: the common case
     o_pa, o_at, o_pb, o_bt = opened_at
-    held = False
-    if c_pa > 0.0 and b_pa == 0.0:
-        if cycle - o_pa < interval:
-            c_pa, held = 0.0, True
-        else:
-            o_pa = cycle
-    if c_at > 0.0 and b_at == 0.0:
-        if cycle - o_at < interval:
-            c_at, held = 0.0, True
-        else:
-            o_at = cycle
-    if c_pb > 0.0 and b_pb == 0.0:
-        if cycle - o_pb < interval:
-            c_pb, held = 0.0, True
-        else:
-            o_pb = cycle
-    if c_bt > 0.0 and b_bt == 0.0:
-        if cycle - o_bt < interval:
-            c_bt, held = 0.0, True
-        else:
-            o_bt = cycle
+    c_pa, o_pa, h_pa = _gate(c_pa, b_pa, o_pa, cycle, interval)
+    c_at, o_at, h_at = _gate(c_at, b_at, o_at, cycle, interval)
+    c_pb, o_pb, h_pb = _gate(c_pb, b_pb, o_pb, cycle, interval)
+    c_bt, o_bt, h_bt = _gate(c_bt, b_bt, o_bt, cycle, interval)
+    held = h_pa or h_at or h_pb or h_bt
     return c_pa, c_at, c_pb, c_bt, (o_pa, o_at, o_pb, o_bt), held
+
+
+def _gate(current_ma: float, before_ma: float, opened_at: int, cycle: int,
+          interval: int) -> tuple[float, int, bool]:
+    """One valve: (current, cycle of its last opening, held). An opening (current now, none
+    before) within ``interval`` cycles of the last one is held at 0 mA; closing never waits."""
+    if current_ma > 0.0 and before_ma == 0.0:
+        if cycle - opened_at < interval:
+            return 0.0, opened_at, True
+        return current_ma, cycle, False
+    return current_ma, opened_at, False

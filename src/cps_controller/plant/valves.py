@@ -48,6 +48,17 @@ def play(output_ma: float, input_ma: float, half_width_ma: float) -> float:
     return output_ma
 
 
+def _played_ma(played_ma: float, command_ma: float, max_current_ma: float,
+               half_width_ma: float) -> float:
+    """The current the poppet follows: I_max on the end stop (fully open), 0 de-energised
+    (the spring seats the poppet), else the command through the hysteresis' play."""
+    if command_ma >= max_current_ma:
+        return max_current_ma
+    if command_ma <= 0.0:
+        return 0.0
+    return play(played_ma, command_ma, half_width_ma)
+
+
 class ValveDynamics:
     """Hysteresis and lag of four valves, stepped with piecewise-constant commanded currents.
 
@@ -137,14 +148,7 @@ class ValveDynamics:
         effective = self.effective_ma
         means = [0.0, 0.0, 0.0, 0.0]
         for k in range(4):
-            command = commanded_ma[k]
-            if command >= i_max:
-                target = i_max  # on the end stop: fully open
-            elif command <= 0.0:
-                target = 0.0  # de-energised: the spring seats the poppet
-            else:
-                target = play(played[k], command, half)
-            played[k] = target
+            target = played[k] = _played_ma(played[k], commanded_ma[k], i_max, half)
             start = effective[k]
             effective[k] = target + (start - target) * decay
             means[k] = target + (start - target) * weight
@@ -165,14 +169,7 @@ class ValveDynamics:
         effective = self.effective_ma
         means = [0.0, 0.0, 0.0, 0.0]
         for k in range(4):
-            command = commanded_ma[k]
-            if command >= i_max:
-                target = i_max  # on the end stop: fully open
-            elif command <= 0.0:
-                target = 0.0  # de-energised: the spring seats the poppet
-            else:
-                target = play(played[k], command, half)
-            played[k] = target
+            target = played[k] = _played_ma(played[k], commanded_ma[k], i_max, half)
             # Static stroke of the played current; below I_open it is negative: the spring
             # preload presses the poppet onto the seat, which it reaches in finite time.
             goal = (target - i_open) * inv_span
