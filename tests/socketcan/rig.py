@@ -50,6 +50,13 @@ GUEST_SET = (
     "runtime.safe_after_overruns=1000000",
     "faults.plausibility_checks=false",
     "faults.recovery_cycles=20",
+    # the guest's stalls of a second or more would each be a stall fault (SAFE and the restart
+    # interlock, issue 16): the stall bound is out of reach like the overrun fault
+    "runtime.stall_ms=60000",
+    # each of these weakens a protection (config/safety.py): acknowledged, as `run` requires
+    'unsafe.acknowledge=["timeouts.chamber_pressures_ms", "timeouts.joystick_ms", '
+    '"timeouts.supply_pressures_ms", "runtime.safe_after_overruns", '
+    '"faults.plausibility_checks", "runtime.stall_ms"]',
 )
 # The controller only: no warm-up rehearsal before each deadline. It changes nothing the
 # cycle sees (tested on a simulated clock), and in the guest it only takes CPU time.
