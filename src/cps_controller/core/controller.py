@@ -86,7 +86,7 @@ from cps_controller.core.flags import (
 )
 from cps_controller.core.force import ForceBands, force_bands, load_force_n
 from cps_controller.core.joystick import JoystickMap
-from cps_controller.core.limp_home import AT, LimpHome
+from cps_controller.core.limp_home import LimpHome
 from cps_controller.core.metering import Meter
 from cps_controller.core.params import CoreParams, FaultExit, SensorFaultPolicy
 from cps_controller.core.plausibility import Plausibility
@@ -112,7 +112,6 @@ _NO_PLAUSIBILITY: Final[tuple[int, float, float, Event | None]] = (0, 0.0, 0.0, 
 _NO_CROSSOVER: Final[tuple[Event | None, Event | None]] = (None, None)
 _NAN: Final = math.nan
 _ALL_CLOSED: Final = (0.0, 0.0, 0.0, 0.0)
-_NOT_HELD: Final = 4  # added to CoreState.limp_valve: found, but feeding cannot hold the load
 _LIMP_FLAGS: Final = LIMP_HOME | HYDRAULIC_PLAUSIBILITY
 _new_tuple = tuple.__new__
 
@@ -151,9 +150,7 @@ class Controller:
         self._v_fallback = params.fallback_max_velocity_m_s
         self._transitions = TransitionManager(params, characteristic)
         self._currents = Currents(params, meter, self._transitions.ramp_cycles)
-        self._limp = LimpHome(params)
-        self._limp_hold = self._limp.hold
-        self._position_timeout_s = params.position_timeout_s
+        self._limp = LimpHome(params, self._i_max)
         self._crossover = Crossover(params)
         self._xo_cycles = self._crossover.cycles
         self._switch_interval = params.switch_interval_cycles
@@ -203,6 +200,9 @@ class Controller:
 
     def step(self, state: CoreState, inputs: Inputs) -> StepResult:
         """One control cycle, the stages of the module docstring. Never raises; real-time safe."""
+        # Over 80 lines on purpose: this is only the stage driver (each stage's logic is in its
+        # module or a _stage method); the cycle's values stay locals of one frame, where a
+        # further split would pass a dozen of them through every call, every 1.5 ms.
         cycle = inputs.cycle
         previous = state.state
         # 1. inputs
@@ -243,31 +243,14 @@ class Controller:
         limp_run, limp_valve = 0, state.limp_valve
         if limp_valve < 0 and direction == 0 and not (chamber_fault or awaiting) and (
                 state.currents_ma == _ALL_CLOSED):
-            velocity = (inputs.velocity_m_s if inputs.position_age_s <= self._position_timeout_s
-                        else _NAN)
-            limp_run, limp_valve = self._limp.detect(state.limp_run, p_a, p_b, p_t, velocity)
-            if limp_valve >= 0:
-                # Fed through its inlet, the draining chamber settles about halfway between
-                # p_S and p_T (two equal seats fully open); a load that needs more cannot be
-                # held that way: SAFE, every valve closed (limp_valve + NOT_HELD).
-                load_pa = p_a if limp_valve == AT else p_b
-                holds = self._limp_hold and load_pa < 0.5 * (p_s + p_t)
-                if not holds:
-                    limp_valve += _NOT_HELD
-                plaus_event = Event(cycle, "stuck_outlet", {
-                    "valve": "AT" if limp_valve % _NOT_HELD == AT else "BT",
-                    "reaction": "hold" if holds else "safe",
-                    "load_pressure_pa": load_pa,
-                    "feed_pressure_pa": 0.5 * (p_s + p_t)})  # fmt: skip
+            limp_run, limp_valve, limp_event = self._limp.look(
+                state.limp_run, inputs, p_a, p_b, p_s, p_t)
+            if limp_event is not None:
+                plaus_event = limp_event
         if limp_valve >= 0:
             new, v_d, direction, mode_flags = STATE_SAFE, 0.0, 0, _LIMP_FLAGS
-            c_pa = c_at = c_pb = c_bt = metering = 0.0
-            meter_valve, saturated, no_dp, meter_flags = -1, False, False, 0
-            if limp_valve < _NOT_HELD:  # feed the draining chamber through its inlet
-                if limp_valve == AT:
-                    c_pa = self._i_max
-                else:
-                    c_pb = self._i_max
+            c_pa, c_at, c_pb, c_bt = self._limp.currents(limp_valve)
+            metering, meter_valve, saturated, no_dp, meter_flags = 0.0, -1, False, False, 0
         flags |= mode_flags | meter_flags
         # 6. crossover, only with a window open or a change of state: within one state each
         # chamber has one valve with current at most, and FALLBACK reverses via a closed cycle
@@ -281,16 +264,11 @@ class Controller:
             if xo_a >= 0 or xo_b >= 0:
                 flags |= CROSSOVER
         # 6b. switching rate (switch_rate.py): an opening too soon after the last is held back
-        # (called only in a cycle in which a valve opens: a call costs a dozen comparisons)
-        opened_at = state.opened_at
-        b_pa, b_at, b_pb, b_bt = state.currents_ma
-        if ((c_pa > 0.0 and b_pa == 0.0) or (c_at > 0.0 and b_at == 0.0)
-                or (c_pb > 0.0 and b_pb == 0.0) or (c_bt > 0.0 and b_bt == 0.0)):
-            c_pa, c_at, c_pb, c_bt, opened_at, held = limit_openings(
-                cycle, self._switch_interval, state.currents_ma, opened_at,
-                c_pa, c_at, c_pb, c_bt)
-            if held:
-                flags |= SWITCH_RATE
+        c_pa, c_at, c_pb, c_bt, opened_at, held = limit_openings(
+            cycle, self._switch_interval, state.currents_ma, state.opened_at,
+            c_pa, c_at, c_pb, c_bt)
+        if held:
+            flags |= SWITCH_RATE
         # 7. dither, only strictly inside (0, I_max) (most currents are 0 or I_max); 8. outputs
         dither = self._dither
         i_max = self._i_max

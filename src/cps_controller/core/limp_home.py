@@ -35,26 +35,65 @@ Real-time safe: a few comparisons per cycle, only while every valve is closed.
 
 from __future__ import annotations
 
+import math
 from typing import Final
 
 from cps_controller.core.params import CoreParams
+from cps_controller.core.types import Event, Inputs
 
-__all__ = ["AT", "BT", "LimpHome"]
+__all__ = ["AT", "BT", "NOT_HELD", "LimpHome"]
 
 AT: Final = 1  # valve index (PA, AT, PB, BT)
 BT: Final = 3
+_NAN: Final = math.nan
+NOT_HELD: Final = 4  # added to the valve found: feeding through its inlet cannot hold the load
 
 
 class LimpHome:
     """The stuck-outlet detector and its reaction's currents; limits resolved once."""
 
-    __slots__ = ("_allowance_m_s", "_band_pa", "_cycles", "hold")
+    __slots__ = ("_allowance_m_s", "_band_pa", "_cycles", "_i_max", "_position_timeout_s",
+                 "hold")
 
-    def __init__(self, params: CoreParams) -> None:
+    def __init__(self, params: CoreParams, max_current_ma: float) -> None:
         self.hold = params.limp_home_enabled  # detection always runs; the reaction is configured
         self._band_pa = params.limp_band_pa
         self._cycles = params.limp_persist_cycles
         self._allowance_m_s = params.against_allowance_m_s
+        self._i_max = max_current_ma  # I_max, mA: the inlet fully open
+        self._position_timeout_s = params.position_timeout_s
+
+    def look(self, run: int, inputs: Inputs, p_a: float, p_b: float, p_s: float,
+             p_t: float) -> tuple[int, int, Event | None]:
+        """One all-closed cycle: (the pattern's run, the diagnosis or -1, its event).
+
+        The diagnosis is the stuck outlet (AT / BT), plus :data:`NOT_HELD` where feeding its
+        chamber cannot hold the load: fed through its inlet, the draining chamber settles about
+        halfway between p_S and p_T (two equal seats fully open), so a load pressure at or above
+        that needs a load-holding valve. Pressures in Pa (the supervised readings); the rod's
+        velocity from ``inputs`` where fresh. The event (``stuck_outlet``) only in the cycle
+        of the diagnosis.
+        """
+        fresh = inputs.position_age_s <= self._position_timeout_s
+        run, valve = self.detect(run, p_a, p_b, p_t, inputs.velocity_m_s if fresh else _NAN)
+        if valve < 0:
+            return run, valve, None
+        load_pa = p_a if valve == AT else p_b
+        feed_pa = 0.5 * (p_s + p_t)
+        holds = self.hold and load_pa < feed_pa
+        event = Event(inputs.cycle, "stuck_outlet", {
+            "valve": "AT" if valve == AT else "BT", "reaction": "hold" if holds else "safe",
+            "load_pressure_pa": load_pa, "feed_pressure_pa": feed_pa})
+        return run, valve if holds else valve + NOT_HELD, event
+
+    def currents(self, diagnosis: int) -> tuple[float, float, float, float]:
+        """The reaction's currents (mA, PA, AT, PB, BT): the draining chamber's inlet alone at
+        I_max where feeding holds, else every valve closed."""
+        if diagnosis == AT:
+            return self._i_max, 0.0, 0.0, 0.0
+        if diagnosis == BT:
+            return 0.0, 0.0, self._i_max, 0.0
+        return 0.0, 0.0, 0.0, 0.0
 
     def detect(self, run: int, p_a: float, p_b: float, p_t: float,
                velocity_m_s: float) -> tuple[int, int]:
