@@ -151,3 +151,51 @@ def test_one_axis_steps_exactly_as_its_core_alone(parts: ArmParts) -> None:
 def test_arm_params_reject_a_mismatch() -> None:
     with pytest.raises(ValueError, match="one controller per axis"):
         ArmController([], [AxisParams("a", 1.0, 0.5, 1.0, 1.0, 1.0)], ArmParams(1.0, 1.0, 2.0))
+
+
+def test_the_ls_demand_is_the_reference_functions_bit_for_bit(parts: ArmParts) -> None:
+    """ArmController.step finds each driving axis's flow and LS need inline (its tables); the
+    demand it sends is exactly demand_pa over axis_need_pa at pump_flow_m3_s, whatever the
+    axes do: extending, retracting, braking, one axis without a chamber reading (FALLBACK's
+    unknown load), the pump saturated."""
+    from cps_controller.arm.ls_demand import axis_need_pa, demand_pa
+    from cps_controller.arm.sharing import pump_flow_m3_s
+
+    arm, params = parts.controller, parts.controller.params
+    levers = ([[60.0, -40.0, 0.0]] * 150 + [[-50.0, 80.0, 90.0]] * 150
+              + [[100.0, 100.0, -100.0]] * 150 + [[30.0, 0.0, -20.0]] * 150)
+    no_reading = {2: {"pressure_b_pa": float("nan"), "status_b": SensorStatus.ERROR}}
+    checked = driving = saturated = 0
+    for per_axis in (None, no_reading):
+        states = arm.initial_states()
+        rows = [[0.0, 0.0, 0.0]] * 400 + levers
+        for k, row in enumerate(rows):
+            ins = inputs(k, row)
+            for i, change in (per_axis or {}).items():
+                if k >= 400:
+                    ins[i] = ins[i]._replace(**change)
+            result = arm.step(states, ins)
+            needs = []
+            for i, (out, a) in enumerate(zip(result.outputs, arm.axes, strict=True)):
+                # the flow asked before sharing: the outputs' own where the axis was not
+                # scaled (a scaled axis's outputs meter its share)
+                flow = result.flows_m3_s[i]
+                if result.scales[i] == 1.0:
+                    assert flow == pump_flow_m3_s(out.state, out.velocity_desired_m_s,
+                                                  a.piston_area_m2, a.rod_area_m2)
+                else:
+                    saturated += 1
+                if flow > 0.0:
+                    driving += 1
+                    scaled = ins[i]._replace(velocity_scale=result.scales[i])
+                    needs.append(axis_need_pa(
+                        out.state, out.velocity_desired_m_s, scaled.pressure_a_pa,
+                        scaled.pressure_b_pa, flow * result.scales[i], a.margin_pa,
+                        a.nominal_flow_m3_s, a.nominal_drop_pa, params.max_demand_pa))
+            assert (result.demand_pa, result.standby) == demand_pa(
+                needs, params.standby_pa, params.max_demand_pa)
+            checked += 1
+            states = result.states
+    assert driving > 1000  # the levers drive: the check above is not on standby alone
+    assert saturated > 100  # and the full levers saturate the pump
+    assert checked == 2 * (400 + len(levers))

@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cps_controller.arm.ls_demand import CONTROL_RESERVE, axis_need_pa, demand_pa
-from cps_controller.arm.sharing import pump_flow_m3_s, share
+from cps_controller.arm.sharing import NO_PUMP_FLOW, flow_areas_m2, pump_flow_m3_s, share
 from cps_controller.core.types import ControlState as S
 
 AP, AR = 150e-4, 75e-4
@@ -23,6 +23,20 @@ AP, AR = 150e-4, 75e-4
 def test_pump_flow_by_state(state: S, v: float, expected: float) -> None:
     """Table in arm/sharing.py: driving states draw from the pump, braking ones nothing."""
     assert pump_flow_m3_s(state, v, AP, AR) == pytest.approx(expected)
+
+
+@given(st.sampled_from(list(S)), st.floats(-2.0, 2.0), st.floats(1e-4, 0.1),
+       st.floats(0.1, 0.9))
+def test_the_controllers_flow_table_is_pump_flow_exactly(state: S, v: float, piston: float,
+                                                          rod_share: float) -> None:
+    """ArmController looks the flow up in flow_areas_m2's table: bit for bit pump_flow_m3_s
+    for every driving state (the others it skips by NO_PUMP_FLOW, and the table gives 0)."""
+    rod = piston * rod_share
+    extending, retracting = flow_areas_m2(piston, rod)
+    looked_up = (extending if v > 0.0 else retracting)[state] * abs(v)
+    assert looked_up == pump_flow_m3_s(state, v, piston, rod)
+    if state in NO_PUMP_FLOW:
+        assert extending[state] == retracting[state] == 0.0
 
 
 def test_demands_that_fit_are_not_scaled_at_all() -> None:

@@ -27,6 +27,7 @@ import os
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -47,26 +48,23 @@ def _cycles(frames: list[Any], period_s: float, n_cycles: int) -> list[list[Any]
     return by_cycle
 
 
-def _time_arm(parts: Any, cycles: list[list[Any]]) -> list[int]:
+def _time_arm(parts: Any, cycles: list[list[Any]],
+              clock: Callable[[], int] = time.perf_counter_ns) -> list[int]:
     from cps_controller.canio.ids import frame_key
 
-    ports = [p.input_port for p in parts.axes]
     outs = [p.output_port for p in parts.axes]
-    routes = parts.input_routes()
+    arm_inputs = parts.input_ports()
+    feed = arm_inputs.feed
     arm = parts.controller
     states = arm.initial_states()
     period = parts.axes[0].period.s
-    clock = time.perf_counter_ns
     times = []
     for k, frames in enumerate(cycles):
         t = k * period
         start = clock()
-        for msg in frames:
-            targets = routes.get(frame_key(msg.arbitration_id, msg.is_extended_id))
-            if targets is not None:  # one lookup per frame, as the 1-axis loop's and the service's
-                for i in targets:
-                    ports[i].feed(msg, t)
-        inputs = [port.snapshot(k, t) for port in ports]
+        for msg in frames:  # one lookup per frame, as the 1-axis loop's and the service's
+            feed(frame_key(msg.arbitration_id, msg.is_extended_id), msg, t)
+        inputs = arm_inputs.snapshot(k, t)
         result = arm.step(states, inputs)
         states = result.states
         for i, out in enumerate(result.outputs):
@@ -75,7 +73,8 @@ def _time_arm(parts: Any, cycles: list[list[Any]]) -> list[int]:
     return times
 
 
-def _time_one(parts: Any, cycles: list[list[Any]], index: int) -> list[int]:
+def _time_one(parts: Any, cycles: list[list[Any]], index: int,
+              clock: Callable[[], int] = time.perf_counter_ns) -> list[int]:
     from cps_controller.canio.ids import frame_key
 
     axis = parts.axes[index]
@@ -83,7 +82,6 @@ def _time_one(parts: Any, cycles: list[list[Any]], index: int) -> list[int]:
     mine = {key for key, axes in parts.input_routes().items() if index in axes}
     state = core.initial_state()
     period = axis.period.s
-    clock = time.perf_counter_ns
     times = []
     for k, frames in enumerate(cycles):
         t = k * period
@@ -98,11 +96,109 @@ def _time_one(parts: Any, cycles: list[list[Any]], index: int) -> list[int]:
     return times
 
 
+class _Marker:
+    """The instruction mode's clock: ``os.getppid()`` (a callgrind dump, ``--dump-before``) at
+    the start of cycle ``first`` and at the end of the last cycle, a counter otherwise; called
+    twice per cycle (start, end), as the timing clock is."""
+
+    def __init__(self, first: int, n_cycles: int) -> None:
+        self.calls = 0
+        self.marks = (2 * first, 2 * n_cycles - 1)
+
+    def __call__(self) -> int:
+        if self.calls in self.marks:
+            os.getppid()
+        self.calls += 1
+        return 0
+
+
+def _frames_of(plan: list[list[list[Any]]]) -> list[list[Any]]:
+    import can
+
+    return [[can.Message(arbitration_id=f[0], data=bytes.fromhex(f[1]), is_extended_id=f[2],
+                         dlc=f[3], timestamp=f[4]) for f in cycle] for cycle in plan]
+
+
+def _inner(plan_path: str, scenario_name: str, warm_up: int) -> int:
+    """Under callgrind: the 3-axis loop, then each axis alone, each over the recorded cycles
+    with a dump at the start of cycle ``warm_up`` and after the last cycle."""
+    import gc
+
+    from cps_controller.cycle.arm_parts import build_arm_parts
+    from cps_controller.sim.arm.scenario import load_arm_scenario
+    from cps_controller.sim.scenario import find_scenario
+
+    loaded = load_arm_scenario(find_scenario(scenario_name)).load_arm()
+    cycles = _frames_of(json.loads(Path(plan_path).read_text()))
+    gc.freeze()
+    gc.disable()  # as the live loop (RealtimeSession.pause_gc): no collection in a window
+    _time_arm(build_arm_parts(loaded), cycles, _Marker(warm_up, len(cycles)))
+    for index in range(len(loaded.axes)):
+        _time_one(build_arm_parts(loaded), cycles, index, _Marker(warm_up, len(cycles)))
+    return 0
+
+
+def _instructions(cycles: list[list[Any]], names: tuple[str, ...], scenario_name: str,
+                  warm_up: int) -> dict[str, Any]:
+    """Instructions per cycle (callgrind, exact), 3 axes and each axis alone."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    from callgrind_cycle import MARKER_FUNCTION, read_dumps
+
+    folder = Path(tempfile.mkdtemp(prefix="bench_arm_"))
+    try:
+        plan = [[[m.arbitration_id, bytes(m.data).hex(), m.is_extended_id, m.dlc, m.timestamp]
+                 for m in cycle] for cycle in cycles]
+        (folder / "plan.json").write_text(json.dumps(plan))
+        command = ["valgrind", "--tool=callgrind", f"--dump-before={MARKER_FUNCTION}",
+                   "--dump-instr=no", "--dump-line=no", "--compress-strings=no",
+                   f"--callgrind-out-file={folder}/callgrind.out", "--", sys.executable,
+                   str(Path(__file__).resolve()), "--inner", str(folder / "plan.json"),
+                   "--scenario", scenario_name, "--warm-up", str(warm_up)]
+        env = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONDONTWRITEBYTECODE": "1"}
+        done = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise SystemExit(f"bench_arm: callgrind run failed ({done.returncode}):\n"
+                             f"{done.stderr[-3000:]}")
+        counts = read_dumps(folder)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    runs = 1 + len(names)
+    # Dumps: before each run's first mark (set-up or the previous run's tail), its window.
+    if len(counts) != 2 * runs + 1:
+        raise SystemExit(f"bench_arm: {len(counts)} callgrind dumps, expected {2 * runs + 1}")
+    window = len(cycles) - warm_up
+    per_cycle = [counts[2 * i + 1][0] / window for i in range(runs)]
+    allocs = [counts[2 * i + 1][1] / window for i in range(runs)]
+    three, singles = per_cycle[0], per_cycle[1:]
+    return {
+        "window_cycles": window,
+        "ir_per_cycle": {"3_axes": round(three), **{n: round(x) for n, x in
+                                                     zip(names, singles, strict=True)}},
+        "pymalloc_calls_per_cycle": {"3_axes": round(allocs[0], 1), **{
+            n: round(x, 1) for n, x in zip(names, allocs[1:], strict=True)}},
+        "ir_ratio_3_to_1": round(three / singles[0], 3),
+        "ir_ratio_3_to_mean_single": round(three / statistics.fmean(singles), 3),
+        "ir_ratio_3_to_sum_of_singles": round(three / sum(singles), 3),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="dig_cycle")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--instructions", action="store_true",
+                        help="also count instructions per cycle under valgrind's callgrind "
+                             "(exact; a few minutes)")
+    parser.add_argument("--warm-up", type=int, default=1000,
+                        help="cycles before the counted window (--instructions)")
+    parser.add_argument("--inner", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.inner:
+        return _inner(args.inner, args.scenario, args.warm_up)
     from cps_controller.canio.ids import frame_key
     from cps_controller.cycle.arm_parts import build_arm_parts
     from cps_controller.sim.arm.lockstep import run_arm
@@ -121,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     cycles = _cycles([m for m in result.frames
                       if frame_key(m.arbitration_id, m.is_extended_id) in inbound],
                      result.period_s, result.n_cycles)
+    counted = (_instructions(cycles, loaded.names, scenario.name, args.warm_up)
+               if args.instructions else None)
     three: list[float] = []
     singles: list[list[float]] = [[] for _ in loaded.axes]
     for _ in range(args.repeats):
@@ -149,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         "lockstep_loop_s": round(loop_s, 3),
         "simulated_s": round(simulated_s, 3),
         "speed_factor": round(simulated_s / loop_s, 2),
+        "instructions": counted,
         "load_average_before_after": [load_before, _load()],
         "python": sys.version.split()[0],
     }, indent=2))

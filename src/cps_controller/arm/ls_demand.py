@@ -16,11 +16,18 @@ setting, say): without a reading only full pressure is sure to move it.
 
 from __future__ import annotations
 
+from typing import Final
+
 from cps_controller.core.types import ControlState
 
 __all__ = ["CONTROL_RESERVE", "axis_need_pa", "demand_pa"]
 
 _S = ControlState
+# The states as plain ints (an IntEnum member's lookup costs as much as the comparison).
+_I_R: Final = int(_S.I_R)
+_I_F: Final = int(_S.I_F)
+_III: Final = int(_S.III)
+_FALLBACK: Final = int(_S.FALLBACK)
 #: Share of the fully open valve's drop added so the metering valve is not at its stop.
 CONTROL_RESERVE = 1.25
 
@@ -31,9 +38,9 @@ def axis_need_pa(state: int, v_d_m_s: float, pressure_a_pa: float, pressure_b_pa
     """The supply pressure (Pa, absolute) one axis needs; 0.0 when it takes no pump flow."""
     if flow_m3_s <= 0.0:
         return 0.0
-    if state == _S.I_R or state == _S.I_F or (state == _S.FALLBACK and v_d_m_s > 0.0):
+    if state in (_I_R, _I_F) or (state == _FALLBACK and v_d_m_s > 0.0):
         load_pa = pressure_a_pa
-    elif state == _S.III or state == _S.FALLBACK:
+    elif state in (_III, _FALLBACK):
         load_pa = pressure_b_pa
     else:
         return 0.0

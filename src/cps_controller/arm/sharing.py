@@ -27,11 +27,17 @@ from typing import Final
 
 from cps_controller.core.types import ControlState
 
-__all__ = ["NO_PUMP_FLOW", "pump_flow_m3_s", "share"]
+__all__ = ["NO_PUMP_FLOW", "flow_areas_m2", "pump_flow_m3_s", "share"]
 
 _S = ControlState
 #: The states :func:`pump_flow_m3_s` gives 0 for whatever v_d: a caller may skip the call.
 NO_PUMP_FLOW: Final = frozenset({_S.O, _S.SAFE, _S.II, _S.IV})
+# The states as plain ints: an IntEnum member's lookup on its class costs about as much as the
+# comparison itself, in either build, and these run for every driving axis every cycle.
+_I_R: Final = int(_S.I_R)
+_I_F: Final = int(_S.I_F)
+_III: Final = int(_S.III)
+_FALLBACK: Final = int(_S.FALLBACK)
 
 
 def pump_flow_m3_s(state: int, v_d_m_s: float, piston_area_m2: float,
@@ -39,15 +45,31 @@ def pump_flow_m3_s(state: int, v_d_m_s: float, piston_area_m2: float,
     """The pump flow (m^3/s, >= 0) an axis in ``state`` asks for at velocity v_d (m/s)."""
     if v_d_m_s != v_d_m_s:  # NaN: nothing asked
         return 0.0
-    if state == _S.I_F:
+    if state == _I_F:
         return piston_area_m2 * abs(v_d_m_s)
-    if state == _S.I_R:
+    if state == _I_R:
         return (piston_area_m2 - rod_area_m2) * abs(v_d_m_s)
-    if state == _S.III:
+    if state == _III:
         return rod_area_m2 * abs(v_d_m_s)
-    if state == _S.FALLBACK:
+    if state == _FALLBACK:
         return (piston_area_m2 if v_d_m_s > 0.0 else rod_area_m2) * abs(v_d_m_s)
     return 0.0
+
+
+def flow_areas_m2(piston_area_m2: float,
+                  rod_area_m2: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """:func:`pump_flow_m3_s` as a table: per state (indexed by its ``ControlState`` value) the
+    area (m^2) that times abs(v_d) gives the pump flow, for v_d > 0 and for v_d <= 0; 0.0
+    where the state takes no pump flow. A caller that steps every cycle looks the area up
+    instead of calling (tests/test_arm_sharing.py holds the two equal)."""
+    extending = [0.0] * len(ControlState)
+    extending[_I_F] = piston_area_m2
+    extending[_I_R] = piston_area_m2 - rod_area_m2
+    extending[_III] = rod_area_m2
+    retracting = list(extending)
+    extending[_FALLBACK] = piston_area_m2
+    retracting[_FALLBACK] = rod_area_m2
+    return tuple(extending), tuple(retracting)
 
 
 def share(demands_m3_s: Sequence[float], weights: Sequence[float],

@@ -268,6 +268,16 @@ class FrameReceiver:
             f"[{sig.low:g}, {sig.high:g}]",
         )
 
+    def alike(self, other: FrameReceiver) -> bool:
+        """True when ``other`` checks and decodes every frame exactly as this one does: the
+        same group, message, roles and signals, time-out, counter jump and E2E checks. Two
+        ports may then share one receiver (:meth:`InputPort.share_receiver`)."""
+        return (self.group == other.group and self.codec == other.codec
+                and self._bindings == other._bindings and self.timeout_s == other.timeout_s
+                and self.max_counter_jump == other.max_counter_jump
+                and self._check_e2e == other._check_e2e
+                and self._check_j1939 == other._check_j1939)
+
     def reset(self) -> None:
         """Forget the counter history: the next frame resynchronises."""
         self._last_time_s = None

@@ -32,6 +32,10 @@ _OK = int(SensorStatus.OK)
 _ERROR = int(SensorStatus.ERROR)
 _NOT_AVAILABLE = int(SensorStatus.NOT_AVAILABLE)
 _NO_SLOT = (-1, 0)
+# The supply's fields of Inputs are 12..17 (pressure_s_pa .. supply_e2e_error): a literal
+# slice, which the type checker follows field by field.
+assert Inputs._fields[12:18] == ("pressure_s_pa", "pressure_t_pa", "status_s", "status_t",
+                                 "supply_age_s", "supply_e2e_error")
 _PRESSURES = (("pressure_a", "status_a"), ("pressure_b", "status_b"),
               ("pressure_s", "status_s"), ("pressure_t", "status_t"))
 
@@ -95,6 +99,22 @@ class InputLayout:
         """True when every message's timeout is its group's (ages need no scaling)."""
         return all(scale == 1.0 for slots in self._group_slots.values() for _s, scale in slots)
 
+    def supply_source(self) -> tuple[tuple[int, int, float], ...] | None:
+        """What the supply's part of the inputs is made of: per supply slot (the identity of its
+        receiver, its slot, its age scale), then where p_S, p_T and their statuses sit (the
+        receiver's identity and the index); None when a supply pressure may be an invalid
+        J1939 reading. Two layouts with equal sources over shared receivers fed the same
+        frames give the same supply part (:meth:`assemble`'s ``supply_from``)."""
+        if self._readings[2] is not None or self._readings[3] is not None:
+            return None
+        receivers = self.receivers
+
+        def at(where: tuple[int, int]) -> tuple[int, int, float]:
+            return (-1, 0, 0.0) if where[0] < 0 else (id(receivers[where[0]]), where[1], 0.0)
+
+        return (*((id(receivers[slot]), 0, scale) for slot, scale in self._supply),
+                *(at(where) for pair in self._pressures[2:] for where in pair))
+
     @staticmethod
     def _age(slots: tuple[tuple[int, float], ...], times: Sequence[float | None],
              time_s: float) -> float:
@@ -116,8 +136,12 @@ class InputLayout:
 
     def assemble(self, latest: Sequence[tuple[float, ...] | None],
                  times: Sequence[float | None], rejected: Sequence[bool], cycle: int,
-                 time_s: float) -> Inputs:
-        """The core's inputs from the slots (values in the controller's units)."""
+                 time_s: float, supply_from: Inputs | None = None) -> Inputs:
+        """The core's inputs from the slots (values in the controller's units).
+
+        ``supply_from``: inputs assembled by a layout of the same :meth:`supply_source` in
+        this cycle; their supply part (p_S, p_T, statuses, age, flag) is taken as it is.
+        """
 
         def value(where: tuple[int, int]) -> float | None:
             if where[0] < 0:
@@ -129,8 +153,8 @@ class InputLayout:
         enable = value(self._enable)
         readings: list[float] = []
         statuses: list[int] = []
-        for (pressure_at, status_at), reading in zip(self._pressures, self._readings,
-                                                     strict=True):
+        pressures = self._pressures if supply_from is None else self._pressures[:2]
+        for (pressure_at, status_at), reading in zip(pressures, self._readings, strict=False):
             pressure = value(pressure_at)
             readings.append(_NAN if pressure is None else pressure * BAR_TO_PA)
             faults = None if reading is None else reading[0].last_faults
@@ -147,14 +171,18 @@ class InputLayout:
         v_mm_s = value(self._v)
         driver = [value(where) for where in self._driver_at]
         age, flag = self._age, self._flag
+        if supply_from is None:
+            supply = (readings[2], readings[3], statuses[2], statuses[3],
+                      age(self._supply, times, time_s), flag(self._supply, rejected))
+        else:
+            supply = supply_from[12:18]
         inputs: Inputs = tuple.__new__(Inputs, (
             cycle, time_s, 0.0 if deflection is None else deflection,
             False if enable is None else enable >= 0.5,
             age(self._joystick, times, time_s), flag(self._joystick, rejected),
             readings[0], readings[1], statuses[0], statuses[1],
             age(self._chamber, times, time_s), flag(self._chamber, rejected),
-            readings[2], readings[3], statuses[2], statuses[3],
-            age(self._supply, times, time_s), flag(self._supply, rejected),
+            *supply,
             0,
             _NAN if x_mm is None else x_mm * MM_TO_M, _NAN if v_mm_s is None else v_mm_s * MM_TO_M,
             age(self._position, times, time_s),

@@ -204,7 +204,13 @@ class InputPort:
                 counters.unknown_id += 1
             return
         receiver, slot, group = entry
-        result: tuple[float, ...] | Rejected = receiver.accept(msg, time_s, named=False)
+        self._take(slot, group, receiver.accept(msg, time_s, named=False), time_s)
+
+    def _take(self, slot: int, group: str, result: tuple[float, ...] | Rejected,
+              time_s: float) -> None:
+        """A checked frame's result into ``slot`` (of ``group``): counted, and its values and
+        time kept when accepted."""
+        counters = self.counters
         if type(result) is Rejected:
             reason = result.reason.value
             setattr(counters, reason, getattr(counters, reason) + 1)
@@ -217,6 +223,47 @@ class InputPort:
             counters.accepted[group] += 1
             self._latest[slot] = result  # type: ignore[assignment]  # not a Rejected here
             self._time_s[slot] = time_s
+
+    def share_receiver(self, source: InputPort, key: int) -> bool:
+        """Check and decode message ``key`` (a standard-ID input message) with ``source``'s
+        receiver from now on, when it is alike this port's own and reads no J1939 reading that
+        may be invalid on its own (such a reading counts into its own port's counters). Then
+        :meth:`feed_shared` on ``source`` checks and decodes a frame once for both ports, and
+        this port ends exactly as if fed the frame itself. Returns True when shared. Called
+        once, while the ports are built (the arm: every axis takes the one supply message)."""
+        mine, theirs = self._dispatch.get(key), source._dispatch.get(key)
+        if (mine is None or theirs is None or key & EXTENDED_FLAG or mine[0].readings
+                or not theirs[0].alike(mine[0])):
+            return False
+        slot, group = mine[1], mine[2]
+        shared = theirs[0]
+        self._dispatch[key] = (shared, slot, group)
+        self._receivers[key] = shared
+        self._receiver_of_slot[slot] = shared
+        if self._general is not None:
+            self._general.receivers[slot] = shared
+        return True
+
+    def feed_shared(self, msg: can.Message, time_s: float,
+                    others: Sequence[InputPort]) -> None:
+        """:meth:`feed` ``msg`` to this port and to ``others``, each of which shares this
+        port's receiver of its message (:meth:`share_receiver`): the frame is checked and
+        decoded once. A frame that is not a standard-ID data frame of an input message goes
+        to every port's own :meth:`feed` (each counts it). Never raises."""
+        key = msg.arbitration_id
+        entry = (None if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame
+                 or msg.is_fd else self._dispatch.get(key))
+        if entry is None:
+            self.feed(msg, time_s)
+            for other in others:
+                other.feed(msg, time_s)
+            return
+        receiver, slot, group = entry
+        result = receiver.accept(msg, time_s, named=False)
+        self._take(slot, group, result, time_s)
+        for other in others:
+            _shared, other_slot, other_group = other._dispatch[key]
+            other._take(other_slot, other_group, result, time_s)
 
     @property
     def groups(self) -> tuple[str, ...]:
@@ -299,6 +346,29 @@ class InputPort:
         rejected[0] = rejected[1] = rejected[2] = rejected[3] = False
         if self._driver is not None:
             rejected[4] = False
+        return inputs
+
+    def shares_supply_with(self, source: InputPort) -> bool:
+        """True when this port's supply part of the inputs is ``source``'s in every cycle:
+        both take a machine's own layout (canio/layout.py) with the same supply source over
+        shared receivers (:meth:`share_receiver`), so :meth:`snapshot_with_supply` may copy it."""
+        mine, theirs = self._general, source._general
+        if mine is None or theirs is None:
+            return False
+        supply = mine.supply_source()
+        return supply is not None and supply == theirs.supply_source()
+
+    def snapshot_with_supply(self, cycle: int, time_s: float, supply_from: Inputs) -> Inputs:
+        """:meth:`snapshot`, the supply part taken from ``supply_from``: the inputs of this
+        cycle of a port this one :meth:`shares_supply_with`. Never raises."""
+        general = self._general
+        if general is None:  # not a shared supply (shares_supply_with is False): the own way
+            return self.snapshot(cycle, time_s)
+        rejected = self._rejected_since
+        inputs = general.assemble(self._latest, self._time_s, rejected, cycle, time_s,
+                                  supply_from)
+        for slot in range(len(rejected)):
+            rejected[slot] = False
         return inputs
 
     def rehearse(self, cycle: int, time_s: float) -> Inputs:

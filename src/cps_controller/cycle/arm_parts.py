@@ -8,14 +8,19 @@ drivers get theirs from :func:`~cps_controller.cycle.parts.build_cycle_parts`.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+
+import can
 
 from cps_controller.arm.controller import ArmController, ArmParams, AxisParams
 from cps_controller.canio.codec import MessageCodec, build_message
 from cps_controller.canio.contract import OUTPUT_GROUPS, load_database
 from cps_controller.canio.endpoints import FrameReceiver, FrameSender, RoleBinding
 from cps_controller.canio.ids import frame_key
+from cps_controller.canio.port import InputPort
 from cps_controller.config.arm import LoadedArm
+from cps_controller.core.types import Inputs
 from cps_controller.cycle.parts import CycleParts, build_cycle_parts
 from cps_controller.errors import ContractError
 from cps_controller.units import BAR_TO_PA
@@ -24,6 +29,61 @@ from cps_controller.units import BAR_TO_PA
 DEMAND_SIGNALS = ("DemandPressure", "Standby")
 #: The LS demand's period where the DBC gives no cycle time (s).
 DEFAULT_PUMP_PERIOD_S = 0.01
+
+
+class ArmInputs:
+    """The axes' input ports as one: each received frame to the ports of the axes that take
+    it, and every axis's ``Inputs`` per cycle.
+
+    A message that several axes take (the supply, every axis's) is checked and decoded once,
+    by the first axis's port, for every axis whose receiver of it is alike
+    (:meth:`InputPort.share_receiver`); an axis whose receiver differs is fed on its own. An
+    axis that shares the first axis's whole supply (:meth:`InputPort.shares_supply_with`)
+    takes that axis's supply part of the inputs instead of assembling it again. Every port
+    ends, and every axis's inputs are, exactly as if each port had been fed every frame
+    itself. Built once per set of ports (it makes them share their receivers): from then on
+    the ports take their frames only through it.
+    """
+
+    def __init__(self, ports: Sequence[InputPort],
+                 routes: Mapping[int, tuple[int, ...]]) -> None:
+        self.ports = tuple(ports)
+        # Per frame key: (the port that checks it, the ports sharing that check, the rest).
+        self._plan: dict[int, tuple[InputPort, tuple[InputPort, ...],
+                                    tuple[InputPort, ...]]] = {}
+        for key, targets in routes.items():
+            first = ports[targets[0]]
+            shared = tuple(ports[i] for i in targets[1:] if ports[i].share_receiver(first, key))
+            alone = tuple(ports[i] for i in targets[1:] if ports[i] not in shared)
+            self._plan[key] = (first, shared, alone)
+        first_port = self.ports[0]
+        #: Per axis after the first: whether it takes the first axis's supply part.
+        self._supply_shared = tuple(p.shares_supply_with(first_port) for p in self.ports[1:])
+
+    def feed(self, key: int, msg: can.Message, time_s: float) -> bool:
+        """Feed ``msg`` (frame key ``key``, canio/ids.py) seen at ``time_s`` (s) to its axes;
+        False when no axis takes it. Never raises."""
+        plan = self._plan.get(key)
+        if plan is None:
+            return False
+        first, shared, alone = plan
+        if shared:
+            first.feed_shared(msg, time_s, shared)
+        else:
+            first.feed(msg, time_s)
+        for port in alone:
+            port.feed(msg, time_s)
+        return True
+
+    def snapshot(self, cycle: int, time_s: float) -> list[Inputs]:
+        """Every axis's inputs at ``time_s`` (InputPort.snapshot), in axis order."""
+        ports = self.ports
+        first = ports[0].snapshot(cycle, time_s)
+        inputs = [first]
+        for port, shared in zip(ports[1:], self._supply_shared, strict=True):
+            inputs.append(port.snapshot_with_supply(cycle, time_s, first) if shared
+                          else port.snapshot(cycle, time_s))
+        return inputs
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +120,11 @@ class ArmParts:
                 if group not in OUTPUT_GROUPS:
                     routes[key] = (*routes.get(key, ()), i)
         return routes
+
+    def input_ports(self) -> ArmInputs:
+        """The axes' input ports as one (every driver's drain and snapshot go through it);
+        the supply is checked, decoded and assembled once for all axes."""
+        return ArmInputs([p.input_port for p in self.axes], self.input_routes())
 
     def currents_keys(self) -> dict[int, int]:
         """Frame key of each axis's currents message -> the axis."""

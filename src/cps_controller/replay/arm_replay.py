@@ -103,13 +103,13 @@ def replay_arm(path: Path, parts: ArmParts, *, compare: bool = True) -> ArmRepla
     """Re-run ``parts`` (fresh: ports and counters start empty) over the log at ``path``."""
     result = ArmReplayResult(path, axes=[AxisReplay(n) for n in parts.names])
     axes = parts.axes
-    ports = [p.input_port for p in axes]
     outs = [p.output_port for p in axes]
     checkers = [p.invariant_checker() for p in axes]
     currents_rx = [p.contract.receiver("currents") for p in axes]
     # the controller's own frames -> the axis whose currents they are (-1: status, demand)
     own = dict.fromkeys(parts.own_keys(), -1) | parts.currents_keys()
-    routes = parts.input_routes()
+    arm_inputs = parts.input_ports()
+    feed = arm_inputs.feed
     period = axes[0].period.s
     arm = parts.controller
     states = arm.initial_states()
@@ -122,7 +122,7 @@ def replay_arm(path: Path, parts: ArmParts, *, compare: bool = True) -> ArmRepla
         nonlocal k, states
         while t0 is not None and t0 + k * period <= limit_s + _EPS_S:
             t = t0 + k * period
-            inputs = [port.snapshot(k, t - t0) for port in ports]
+            inputs = arm_inputs.snapshot(k, t - t0)
             step = arm.step(states, inputs)
             states = step.states
             for i, out in enumerate(step.outputs):
@@ -160,8 +160,7 @@ def replay_arm(path: Path, parts: ArmParts, *, compare: bool = True) -> ArmRepla
             continue
         # a machine frame is an input of the cycle at its stamp: run the cycles before it
         step_to(stamp - _BEFORE_ITS_CYCLE_S)
-        for i in routes.get(key, ()):
-            ports[i].feed(msg, stamp - t0)
+        feed(key, msg, stamp - t0)
         result.frames_fed += 1
     if t0 is not None:
         step_to(t0 + k * period)  # the last cycle, with its frames

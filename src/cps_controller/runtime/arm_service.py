@@ -71,7 +71,7 @@ class ArmService:
         axes = parts.axes
         self._ports = [p.input_port for p in axes]
         self._outs = [p.output_port for p in axes]
-        self._routes = parts.input_routes()
+        self._inputs = parts.input_ports()
         self._own = parts.own_keys()
         self._status_ns = axes[0].status_period.ns
         self._period_ns = axes[0].period.ns
@@ -100,7 +100,7 @@ class ArmService:
         else:
             self._drain(t)
         faults = tick.external_faults | (RUNTIME_FAULT if bus_down else 0)
-        inputs = [port.snapshot(tick.slot, t) for port in self._ports]
+        inputs = self._inputs.snapshot(tick.slot, t)
         if faults:
             inputs = [i._replace(external_faults=i.external_faults | faults) for i in inputs]
         result = self.parts.controller.step(self.states, inputs)
@@ -130,7 +130,7 @@ class ArmService:
 
     def _drain(self, t: float) -> None:
         counters = self.counters
-        routes, own, ports = self._routes, self._own, self._ports
+        feed, own = self._inputs.feed, self._own
         recv = self.bus.recv
         for _ in range(MAX_DRAIN):
             try:
@@ -142,10 +142,7 @@ class ArmService:
                 return
             counters.frames_received += 1
             key = frame_key(msg.arbitration_id, msg.is_extended_id)
-            targets = routes.get(key)
-            if targets is not None:
-                for i in targets:
-                    ports[i].feed(msg, t)
+            if feed(key, msg, t):
                 counters.frames_fed += 1
             elif key in own:
                 counters.own_frames += 1

@@ -81,7 +81,7 @@ class ArmLockstep:
         self._status_ns = first.status_period.ns
         self.n_cycles = max(1, round(scenario.duration_s / self.period_s))
         # Which input ports a frame key feeds (the shared supply message feeds them all).
-        self._routes = parts.input_routes()
+        self._inputs = parts.input_ports()
         self._currents_keys = parts.currents_keys()
         self._pump_sender = parts.pump_sender()
         self._pump_period_s = parts.pump_period_s
@@ -119,14 +119,13 @@ class ArmLockstep:
         for msg in machine.frames(t):
             self._wire(msg, to_controller)
             sent += 1
-        ports, routes = self.in_ports, self._routes
+        feed = self._inputs.feed
         for _ in range(sent):
             received = self._to_controller.popleft() if self._to_controller else None
             if received is None:
                 break
-            for i in routes.get(frame_key(received.arbitration_id, received.is_extended_id), ()):
-                ports[i].feed(received, t)
-        inputs: list[Inputs] = [port.snapshot(k, t) for port in ports]
+            feed(frame_key(received.arbitration_id, received.is_extended_id), received, t)
+        inputs: list[Inputs] = self._inputs.snapshot(k, t)
         result = self.arm.step(self.states, inputs)
         self.states = result.states
         to_machine = self._controller_sends(k, t, result.outputs, result.demand_pa,
