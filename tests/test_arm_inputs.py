@@ -108,7 +108,7 @@ def test_the_axes_share_the_supply_receiver_and_assembly(recorded) -> None:
     arm_inputs = parts.input_ports()
     ports = [p.input_port for p in parts.axes]
     assert all(port.shares_supply_with(ports[0]) for port in ports[1:])
-    assert arm_inputs._plan[supply_key][1] == tuple(ports[1:])  # checked once, for all
+    assert arm_inputs.shared[supply_key] == tuple(ports[1:])  # checked once, for all
 
 
 def test_an_unlike_receiver_is_not_shared(recorded) -> None:

@@ -220,3 +220,29 @@ def test_the_default_local_cluster_is_started_and_closed(
                   "--workers", "1") == 0
     assert "1 run now, 0 failed" in capsys.readouterr().out
     assert {p.pid for p in multiprocessing.active_children()} <= before
+
+
+def _worker_environment() -> dict[str, str | None]:
+    import os
+
+    return {name: os.environ.get(name) for name in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS")}
+
+
+def test_our_local_clusters_workers_keep_glibcs_own_trim_and_mmap_thresholds() -> None:
+    """The nanny's MALLOC_TRIM_THRESHOLD_ (it fixes the mmap threshold: a task's large arrays
+    are faulted in page by page, +27 % CPU per log) is left out for our own cluster; the
+    rest of Dask's pre-spawn environment and the profiler setting stand as configured."""
+    import dask
+
+    from cps_controller.fleet.runner import TRIM_VARIABLE, local_cluster_config
+
+    assert TRIM_VARIABLE in dask.config.get("distributed.nanny.pre-spawn-environ")  # Dask's
+    config = local_cluster_config(dask.config)
+    assert config["distributed.worker.profile.enabled"] is False
+    environ = config["distributed.nanny.pre-spawn-environ"]
+    assert TRIM_VARIABLE not in environ
+    assert environ["OMP_NUM_THREADS"] == dask.config.get(
+        "distributed.nanny.pre-spawn-environ")["OMP_NUM_THREADS"]
+    with dask_client(None, 1) as client:
+        seen = list(client.run(_worker_environment).values())
+    assert seen == [{"MALLOC_TRIM_THRESHOLD_": None, "OMP_NUM_THREADS": "1"}]

@@ -54,7 +54,7 @@ def _time_arm(parts: Any, cycles: list[list[Any]],
 
     outs = [p.output_port for p in parts.axes]
     arm_inputs = parts.input_ports()
-    feed = arm_inputs.feed
+    feeders = arm_inputs.feeders
     arm = parts.controller
     states = arm.initial_states()
     period = parts.axes[0].period.s
@@ -63,7 +63,9 @@ def _time_arm(parts: Any, cycles: list[list[Any]],
         t = k * period
         start = clock()
         for msg in frames:  # one lookup per frame, as the 1-axis loop's and the service's
-            feed(frame_key(msg.arbitration_id, msg.is_extended_id), msg, t)
+            feeder = feeders.get(frame_key(msg.arbitration_id, msg.is_extended_id))
+            if feeder is not None:
+                feeder(msg, t)
         inputs = arm_inputs.snapshot(k, t)
         result = arm.step(states, inputs)
         states = result.states

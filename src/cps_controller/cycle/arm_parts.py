@@ -8,7 +8,8 @@ drivers get theirs from :func:`~cps_controller.cycle.parts.build_cycle_parts`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import functools
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import can
@@ -48,42 +49,59 @@ class ArmInputs:
     def __init__(self, ports: Sequence[InputPort],
                  routes: Mapping[int, tuple[int, ...]]) -> None:
         self.ports = tuple(ports)
-        # Per frame key: (the port that checks it, the ports sharing that check, the rest).
-        self._plan: dict[int, tuple[InputPort, tuple[InputPort, ...],
-                                    tuple[InputPort, ...]]] = {}
+        #: Per input frame key, what takes the frame, ``feeder(msg, time_s)``: the one port's
+        #: ``feed`` (a message of one axis), or the first port's ``feed_shared`` for the ports
+        #: sharing its check, then the others' own ``feed``. A drain looks the key up once and
+        #: calls it (one call per frame, as a one-axis drain's ``port.feed``).
+        self.feeders: dict[int, Callable[[can.Message, float], None]] = {}
+        #: Per input frame key, the ports that share the first's check of it (tests read it).
+        self.shared: dict[int, tuple[InputPort, ...]] = {}
         for key, targets in routes.items():
             first = ports[targets[0]]
             shared = tuple(ports[i] for i in targets[1:] if ports[i].share_receiver(first, key))
             alone = tuple(ports[i] for i in targets[1:] if ports[i] not in shared)
-            self._plan[key] = (first, shared, alone)
+            self.shared[key] = shared
+            self.feeders[key] = _feeder(first, shared, alone)
         first_port = self.ports[0]
-        #: Per axis after the first: whether it takes the first axis's supply part.
-        self._supply_shared = tuple(p.shares_supply_with(first_port) for p in self.ports[1:])
+        # The ports after the first, each with whether it takes the first's supply part.
+        self._rest = tuple((p, p.shares_supply_with(first_port)) for p in self.ports[1:])
 
     def feed(self, key: int, msg: can.Message, time_s: float) -> bool:
         """Feed ``msg`` (frame key ``key``, canio/ids.py) seen at ``time_s`` (s) to its axes;
         False when no axis takes it. Never raises."""
-        plan = self._plan.get(key)
-        if plan is None:
+        feeder = self.feeders.get(key)
+        if feeder is None:
             return False
-        first, shared, alone = plan
+        feeder(msg, time_s)
+        return True
+
+    def snapshot(self, cycle: int, time_s: float) -> list[Inputs]:
+        """Every axis's inputs at ``time_s`` (InputPort.snapshot), in axis order."""
+        first = self.ports[0].snapshot(cycle, time_s)
+        inputs = [first]
+        for port, shares_supply in self._rest:
+            inputs.append(port.snapshot_with_supply(cycle, time_s, first) if shares_supply
+                          else port.snapshot(cycle, time_s))
+        return inputs
+
+
+def _feeder(first: InputPort, shared: tuple[InputPort, ...],
+            alone: tuple[InputPort, ...]) -> Callable[[can.Message, float], None]:
+    """What takes a frame of one message: see :attr:`ArmInputs.feeders`."""
+    if not shared and not alone:
+        return first.feed
+    if not alone:
+        return functools.partial(first.feed_shared, others=shared)
+
+    def feed_all(msg: can.Message, time_s: float) -> None:
         if shared:
             first.feed_shared(msg, time_s, shared)
         else:
             first.feed(msg, time_s)
         for port in alone:
             port.feed(msg, time_s)
-        return True
 
-    def snapshot(self, cycle: int, time_s: float) -> list[Inputs]:
-        """Every axis's inputs at ``time_s`` (InputPort.snapshot), in axis order."""
-        ports = self.ports
-        first = ports[0].snapshot(cycle, time_s)
-        inputs = [first]
-        for port, shared in zip(ports[1:], self._supply_shared, strict=True):
-            inputs.append(port.snapshot_with_supply(cycle, time_s, first) if shared
-                          else port.snapshot(cycle, time_s))
-        return inputs
+    return feed_all
 
 
 @dataclass(frozen=True, slots=True)

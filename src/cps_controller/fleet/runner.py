@@ -101,6 +101,33 @@ def local_cluster_options(workers: int, dashboard: str | None = None) -> dict[st
     return options
 
 
+#: The environment variable Dask's nanny sets for each worker process
+#: (``distributed.nanny.pre-spawn-environ``) and our own local cluster leaves out.
+TRIM_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
+
+
+def local_cluster_config(config: Any) -> dict[str, Any]:
+    """Dask configuration for our own local cluster, from ``config`` (``dask.config``); an
+    existing cluster keeps its own.
+
+    - The workers' statistical profiler off: it samples every thread's stack every 10 ms
+      (for the dashboard), which on a CPU-bound Python task costs CPU and holds the GIL the
+      task needs (tools/bench_batch.py, 10 two-minute logs: batch over sequential 1.45 with
+      it, 0.82 without).
+    - The worker processes start without ``MALLOC_TRIM_THRESHOLD_=65536``, which the nanny
+      sets so that freed memory goes back to the OS at once. Setting it also fixes glibc's
+      mmap threshold at 128 KiB, so every large array a task allocates and frees (a log's
+      columns, tens of MB) is mapped afresh and faulted in page by page. One 5-minute log in
+      one process, compiled (``resource.getrusage``): 215,600 minor page faults, 0.36 s of
+      system time and 2.10 s of CPU with the variable; 39,700, 0.07 s and 1.65 s without.
+      Without it a worker keeps the memory of its largest task for the next one.
+    """
+    environ = dict(config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+    environ.pop(TRIM_VARIABLE, None)
+    return {"distributed.worker.profile.enabled": False,
+            "distributed.nanny.pre-spawn-environ": environ}
+
+
 @contextlib.contextmanager
 def dask_client(scheduler: str | None, workers: int,
                 dashboard: str | None = None) -> Iterator[Client]:
@@ -115,12 +142,9 @@ def dask_client(scheduler: str | None, workers: int,
         finally:
             client.close()
         return
-    # Dask's workers sample every thread's stack every 10 ms (their statistical profiler, for
-    # the dashboard): on a CPU-bound Python task that costs CPU and holds the GIL the task
-    # needs. Off for our own cluster (tools/bench_batch.py, 10 two-minute logs: batch over
-    # sequential 1.45 with it, 0.82 without); an existing cluster keeps its own configuration.
     dask = importlib.import_module("dask")
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
+    with dask.config.set(local_cluster_config(dask.config)):
+        # The nannies read their configuration here, once: a restarted worker has it too.
         cluster = distributed.LocalCluster(**local_cluster_options(workers, dashboard))
     try:
         client = distributed.Client(cluster)

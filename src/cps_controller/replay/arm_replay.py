@@ -109,7 +109,7 @@ def replay_arm(path: Path, parts: ArmParts, *, compare: bool = True) -> ArmRepla
     # the controller's own frames -> the axis whose currents they are (-1: status, demand)
     own = dict.fromkeys(parts.own_keys(), -1) | parts.currents_keys()
     arm_inputs = parts.input_ports()
-    feed = arm_inputs.feed
+    feeders = arm_inputs.feeders
     period = axes[0].period.s
     arm = parts.controller
     states = arm.initial_states()
@@ -160,7 +160,9 @@ def replay_arm(path: Path, parts: ArmParts, *, compare: bool = True) -> ArmRepla
             continue
         # a machine frame is an input of the cycle at its stamp: run the cycles before it
         step_to(stamp - _BEFORE_ITS_CYCLE_S)
-        feed(key, msg, stamp - t0)
+        feeder = feeders.get(key)
+        if feeder is not None:
+            feeder(msg, stamp - t0)
         result.frames_fed += 1
     if t0 is not None:
         step_to(t0 + k * period)  # the last cycle, with its frames

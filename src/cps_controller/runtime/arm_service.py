@@ -130,7 +130,7 @@ class ArmService:
 
     def _drain(self, t: float) -> None:
         counters = self.counters
-        feed, own = self._inputs.feed, self._own
+        feeders, own = self._inputs.feeders, self._own
         recv = self.bus.recv
         for _ in range(MAX_DRAIN):
             try:
@@ -142,7 +142,9 @@ class ArmService:
                 return
             counters.frames_received += 1
             key = frame_key(msg.arbitration_id, msg.is_extended_id)
-            if feed(key, msg, t):
+            feeder = feeders.get(key)
+            if feeder is not None:
+                feeder(msg, t)
                 counters.frames_fed += 1
             elif key in own:
                 counters.own_frames += 1

@@ -119,12 +119,14 @@ class ArmLockstep:
         for msg in machine.frames(t):
             self._wire(msg, to_controller)
             sent += 1
-        feed = self._inputs.feed
+        feeders = self._inputs.feeders
         for _ in range(sent):
             received = self._to_controller.popleft() if self._to_controller else None
             if received is None:
                 break
-            feed(frame_key(received.arbitration_id, received.is_extended_id), received, t)
+            feeder = feeders.get(frame_key(received.arbitration_id, received.is_extended_id))
+            if feeder is not None:
+                feeder(received, t)
         inputs: list[Inputs] = self._inputs.snapshot(k, t)
         result = self.arm.step(self.states, inputs)
         self.states = result.states
