@@ -239,6 +239,10 @@ def test_our_local_clusters_workers_keep_glibcs_own_trim_and_mmap_thresholds() -
     assert TRIM_VARIABLE in dask.config.get("distributed.nanny.pre-spawn-environ")  # Dask's
     config = local_cluster_config(dask.config)
     assert config["distributed.worker.profile.enabled"] is False
+    assert config["distributed.admin.tick.interval"] == "1s"
+    assert "distributed.admin.system-monitor.interval" in config
+    assert "distributed.admin.system-monitor.interval" not in local_cluster_config(
+        dask.config, dashboard=True)  # the dashboard's figures keep Dask's rate
     environ = config["distributed.nanny.pre-spawn-environ"]
     assert TRIM_VARIABLE not in environ
     assert environ["OMP_NUM_THREADS"] == dask.config.get(

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import os
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -104,9 +105,19 @@ def local_cluster_options(workers: int, dashboard: str | None = None) -> dict[st
 #: The environment variable Dask's nanny sets for each worker process
 #: (``distributed.nanny.pre-spawn-environ``) and our own local cluster leaves out.
 TRIM_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
+# Its value when this process started (None: unset). A local nanny sets the variable in its
+# own process too (Dask says so: "this leaks variables into the nanny process"), which is
+# this one: a cluster started before ours in the same process would leave it to our workers.
+_STARTED_WITH_TRIM = os.environ.get(TRIM_VARIABLE)
 
 
-def local_cluster_config(config: Any) -> dict[str, Any]:
+#: How often our local cluster's processes wake their event loop to see whether it is
+#: blocked (Dask's default 20 ms), and refresh the system metrics of the dashboard (500 ms).
+TICK_INTERVAL = "1s"
+SYSTEM_MONITOR_INTERVAL = "5s"
+
+
+def local_cluster_config(config: Any, *, dashboard: bool = False) -> dict[str, Any]:
     """Dask configuration for our own local cluster, from ``config`` (``dask.config``); an
     existing cluster keeps its own.
 
@@ -121,11 +132,29 @@ def local_cluster_config(config: Any) -> dict[str, Any]:
       one process, compiled (``resource.getrusage``): 215,600 minor page faults, 0.36 s of
       system time and 2.10 s of CPU with the variable; 39,700, 0.07 s and 1.65 s without.
       Without it a worker keeps the memory of its largest task for the next one.
+    - The event loop's blocked-loop check every :data:`TICK_INTERVAL` instead of 20 ms, and
+      (without a dashboard) the system metrics every :data:`SYSTEM_MONITOR_INTERVAL`: each
+      wake-up takes the GIL from the task (2 workers, 8 five-minute logs, three alternations:
+      1.49-1.51 s of wall time per log against 1.53-1.65 s with Dask's intervals). The memory
+      monitor (pause, spill, restart of a worker over its limit) keeps Dask's interval.
     """
     environ = dict(config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
     environ.pop(TRIM_VARIABLE, None)
-    return {"distributed.worker.profile.enabled": False,
-            "distributed.nanny.pre-spawn-environ": environ}
+    settings: dict[str, Any] = {"distributed.worker.profile.enabled": False,
+                                "distributed.nanny.pre-spawn-environ": environ,
+                                "distributed.admin.tick.interval": TICK_INTERVAL}
+    if not dashboard:
+        settings["distributed.admin.system-monitor.interval"] = SYSTEM_MONITOR_INTERVAL
+    return settings
+
+
+def _restore_trim_variable() -> None:
+    """:data:`TRIM_VARIABLE` back to what this process started with (a user's own setting
+    stands; one a local nanny left here goes)."""
+    if _STARTED_WITH_TRIM is None:
+        os.environ.pop(TRIM_VARIABLE, None)
+    else:
+        os.environ[TRIM_VARIABLE] = _STARTED_WITH_TRIM
 
 
 @contextlib.contextmanager
@@ -143,7 +172,8 @@ def dask_client(scheduler: str | None, workers: int,
             client.close()
         return
     dask = importlib.import_module("dask")
-    with dask.config.set(local_cluster_config(dask.config)):
+    _restore_trim_variable()
+    with dask.config.set(local_cluster_config(dask.config, dashboard=dashboard is not None)):
         # The nannies read their configuration here, once: a restarted worker has it too.
         cluster = distributed.LocalCluster(**local_cluster_options(workers, dashboard))
     try:
