@@ -4,6 +4,7 @@ whole ``simulate`` loop's speed against real time. Prints JSON.
 
     python tools/bench_arm.py --repeats 5                  # per-cycle compute, 3 axes vs 1
     python tools/bench_arm.py --repeats 5 --scenario flow_saturation
+    python tools/bench_arm.py --repeats 1 --instructions   # + instructions per cycle (exact)
 
 The frames of one lockstep run of the scenario (default ``dig_cycle``) are recorded once; each
 repetition then replays them through fresh parts cycle by cycle, timing each cycle's
@@ -17,6 +18,11 @@ arm adds). They run alternately, ``--repeats`` times each; the medians of the pe
 and their ratios are reported, with the load average before and after (a shared machine's
 timing is noisy: the ratio from the same run is the figure, not the absolute times).
 ``speed_factor`` is the lockstep run's simulated time over its wall time (plant included).
+
+``--instructions`` also runs the same loops over the same cycles under valgrind's callgrind
+(``--dump-before`` at ``os.getppid``, as tools/callgrind_cycle.py) and reports the
+instructions and pymalloc calls per cycle from cycle ``--warm-up`` to the end: exact and
+repeatable, where the wall-clock medians move with the machine's load.
 """
 
 from __future__ import annotations
