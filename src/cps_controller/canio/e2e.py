@@ -101,6 +101,24 @@ def e2e_crc_of_word(id_state: int, word: int) -> int:
     return CRC8_TABLE[register ^ ((word >> 56) & 0xFF)] ^ CRC8_XOROUT
 
 
+def e2e_crc_of_payload(id_state: int, payload: bytes | bytearray) -> int:
+    """E2E CRC from the ID's register and the bytes 1..7 of an 8-byte ``payload`` (byte 0,
+    where the CRC goes, is not read); the same value as :func:`e2e_crc_of_word`.
+
+    Byte by byte, for a payload already in a buffer (the live service's reused frame,
+    ``FrameSender.reused_frame_of``): every value on the way is 0..255, an int CPython
+    never allocates, where the word path allocates about nine ints per frame.
+    """
+    table = CRC8_TABLE
+    register = table[id_state ^ payload[1]]
+    register = table[register ^ payload[2]]
+    register = table[register ^ payload[3]]
+    register = table[register ^ payload[4]]
+    register = table[register ^ payload[5]]
+    register = table[register ^ payload[6]]
+    return table[register ^ payload[7]] ^ CRC8_XOROUT
+
+
 def alive_counter(payload: bytes | bytearray) -> int:
     """The alive counter of a payload (0..15): low nibble of byte 1."""
     return payload[1] & COUNTER_MASK

@@ -8,7 +8,8 @@ In the cycle neither raises: a value out of range is clamped on sending, a bad f
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import struct
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Literal, NamedTuple, overload
@@ -106,6 +107,25 @@ def fixed_payload_bits(codec: MessageCodec, driven: set[str]) -> tuple[int, int]
     return fixed_little, fixed_big
 
 
+_STRUCT_OF_LENGTH = {1: "<B", 2: "<H", 4: "<I", 8: "<Q"}
+_COUNTER_BYTE, _COUNTER_BIT = divmod(e2e.COUNTER_SHIFT, 8)  # where the alive counter sits
+
+
+def _payload_packer(length: int) -> Callable[[bytearray, int, int], None]:
+    """Writes a little-endian payload word of ``length`` bytes into a buffer at an offset.
+
+    ``struct.pack_into`` for 1, 2, 4 and 8 bytes (nothing allocated); other lengths (a DLC of
+    3, 5, 6 or 7) slice-assign ``int.to_bytes`` (one temporary bytes object)."""
+    fmt = _STRUCT_OF_LENGTH.get(length)
+    if fmt is not None:
+        return struct.Struct(fmt).pack_into
+
+    def pack_into(buffer: bytearray, offset: int, word: int) -> None:
+        buffer[offset:offset + length] = word.to_bytes(length, "little")
+
+    return pack_into
+
+
 class FrameSender:
     """Encodes one group's values into E2E-protected frames; owns its alive counter.
 
@@ -134,6 +154,10 @@ class FrameSender:
             [(b.role, b.signal) for b in roles], fixed_little, fixed_big, codec.length
         )
         self._encode_positional = self._positional.function
+        # The one message :meth:`reused_frame_of` writes into (payload overwritten in place).
+        self._reused = Frame(0.0, self._frame_id, self._extended, False, False, None,
+                             self._length, bytearray(self._length))
+        self._pack_into = _payload_packer(self._length)
 
     @property
     def counter(self) -> int:
@@ -194,6 +218,40 @@ class FrameSender:
         # is_remote_frame, is_error_frame, channel, dlc, data (check stays False).
         return Frame(timestamp_s, self._frame_id, self._extended, False, False, None,
                      self._length, word.to_bytes(self._length, "little"))
+
+    def reused_frame_of(self, timestamp_s: float, *values: float,
+                        advance: bool = True) -> can.Message:
+        """As :meth:`frame_of`, but always the same message: this sender's one frame, its
+        timestamp and payload overwritten in place (no new message, no new payload).
+
+        Only for a caller that is done with the frame before the next call on this sender:
+        the live service hands it to a python-can bus, whose ``send`` copies it (the virtual
+        bus) or serialises it (socketcan, python-can-remote) before it returns. Anything that
+        keeps the frames it gets (lockstep's traffic log, the replay's outputs, a test) must
+        use :meth:`frame_of`: a kept frame would change under it at the next call.
+        """
+        counter = (self._counter + 1) & self._counter_mask
+        if advance:
+            self._counter = counter
+        # The same word as _frame_with's, inlined: one Python call fewer on the live path.
+        try:
+            word: int = self._encode_positional(*values)
+        except (TypeError, ValueError, OverflowError):
+            word = self._encode(self._sanitised(dict(zip(self.roles, values, strict=False))))
+        msg = self._reused
+        msg.timestamp = timestamp_s
+        data = msg.data
+        if self._e2e:
+            # Counter and CRC into the bytes, not the word: bytes are small ints, which
+            # CPython does not allocate (the same payload as _frame_with's word arithmetic).
+            self._pack_into(data, 0, word)
+            data[_COUNTER_BYTE] |= counter << _COUNTER_BIT
+            data[0] |= e2e.e2e_crc_of_payload(self._id_state, data)
+            return msg
+        if self._j1939:
+            word = self.codec.protect(word, counter)
+        self._pack_into(data, 0, word)
+        return msg
 
     def _sanitised(self, values: Mapping[str, Any]) -> dict[str, float]:
         # Slow path for non-numeric input: anything float() refuses becomes NaN -> default.

@@ -27,6 +27,10 @@ class OutputPort:
     A machine's DBC may have no status message (no status role mapped): then
     :attr:`sends_status` is False and :meth:`status_frame` gives None (nothing to send). A
     status message with some of the roles carries those.
+
+    By default every call gives a new frame, which the caller may keep. :meth:`reuse_frames`
+    (the live service on a python-can bus, whose ``send`` copies or serialises the frame)
+    makes each group's frames one message, overwritten by the next call.
     """
 
     def __init__(self, contract: Contract) -> None:
@@ -41,6 +45,22 @@ class OutputPort:
         self._status_roles_in_order = (self._status is not None
                                        and self._status.roles == GROUPS["status"])
         self._currents_frame = self._currents.frame_of
+        self._status_frame_of = None if self._status is None else self._status.frame_of
+        #: Whether each group's frames are one message overwritten per call (:meth:`reuse_frames`).
+        self.reusing_frames = False
+
+    def reuse_frames(self, reuse: bool = True) -> None:
+        """``reuse``: from now on :meth:`currents_frame` and :meth:`status_frame` write into
+        one message per group (timestamp and payload overwritten in place) instead of a new
+        one: no allocation per frame. Only for a caller done with each frame before it asks
+        for the next of the same group (the live service's python-can bus copies or
+        serialises a frame in ``send``); never for one that keeps frames (lockstep's traffic
+        log, the replay's outputs). ``reuse=False``: new frames again."""
+        currents, status = self._currents, self._status
+        self._currents_frame = currents.reused_frame_of if reuse else currents.frame_of
+        if status is not None:
+            self._status_frame_of = status.reused_frame_of if reuse else status.frame_of
+        self.reusing_frames = reuse
 
     def currents_frame(self, outputs: Outputs, timestamp_s: float = 0.0) -> can.Message:
         """The four solenoid currents (mA), E2E-protected."""
@@ -56,27 +76,27 @@ class OutputPort:
     ) -> can.Message | None:
         """State, fault flags (16 bits), load force (kN), metering xi, overruns (saturating);
         None without a status message. ``advance=False``: the counter does not advance."""
-        status = self._status
-        if status is None:
+        status, frame_of = self._status, self._status_frame_of
+        if status is None or frame_of is None:
             return None
         state, flags = status_codes(outputs)
         if self._status_roles_in_order:
-            return status.frame_of(timestamp_s, state, flags, outputs.load_force_n / KN_TO_N,
-                                   outputs.metering, overruns, advance=advance)
+            return frame_of(timestamp_s, state, flags, outputs.load_force_n / KN_TO_N,
+                            outputs.metering, overruns, advance=advance)
         values = dict(zip(GROUPS["status"], (state, flags, outputs.load_force_n / KN_TO_N,
                                               outputs.metering, overruns), strict=True))
-        if not advance:
-            return status.frame_of(timestamp_s, *(values[r] for r in status.roles),
-                                   advance=False)
+        if not advance or self.reusing_frames:
+            return frame_of(timestamp_s, *(values[r] for r in status.roles), advance=advance)
         return status.frame(values, timestamp_s)
 
     def rehearse(self, outputs: Outputs, overruns: int, timestamp_s: float = 0.0) -> int:
         """Encode both frames for ``outputs`` and throw them away; no alive counter advances.
 
-        The live loop's warm-up before a deadline (``runtime.warm_up_us``). Returns the number
-        of payload bytes encoded.
+        The live loop's warm-up before a deadline (``runtime.warm_up_us``): the same path as
+        the cycle's (with :meth:`reuse_frames`, into the same messages, whose last frames have
+        gone out already). Returns the number of payload bytes encoded.
         """
-        currents = self._currents.frame_of(
+        currents = self._currents_frame(
             timestamp_s, outputs.current_pa_ma, outputs.current_at_ma, outputs.current_pb_ma,
             outputs.current_bt_ma, advance=False,
         )
