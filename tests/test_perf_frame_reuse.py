@@ -208,3 +208,35 @@ def test_the_bytewise_e2e_crc_is_the_word_crc() -> None:
             assert crc == e2e.e2e_crc_of_word(id_state, word)
             if not extended:
                 assert crc == e2e.e2e_crc(arbitration_id, payload)
+
+
+EXAMPLES = sorted((CONFIG.parent / "examples").glob("*.toml"))
+
+
+@pytest.mark.parametrize("config", [CONFIG, *EXAMPLES], ids=lambda p: Path(p).stem)
+def test_encoders_without_the_masks_they_leave_out_encode_the_same(
+        config: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The generated encoders drop a signal's mask where every raw value they can reach fits
+    it; with every mask written in (as before) the payloads are the same for values inside,
+    at and beyond each range, NaN and infinities, in every group of every example contract."""
+    from cps_controller.canio import codegen
+
+    contract = Contract.from_config(load_config(config))
+    lean = {g: contract.senders(g) for g in contract.groups}
+    monkeypatch.setattr(codegen, "_mask_needed", lambda sig: True)
+    masked = {g: contract.senders(g) for g in contract.groups}
+    elided = 0
+    for group, senders in lean.items():
+        for a, b in zip(senders, masked[group], strict=True):
+            elided += a._positional.source.count("&") < b._positional.source.count("&")
+            signals = [contract.binding(role).signal for role in a.roles]
+            for k in range(64):
+                values = []
+                for i, sig in enumerate(signals):
+                    span = sig.high - sig.low
+                    choices = (sig.low, sig.high, sig.low - 1.0, sig.high + 1.0, math.nan,
+                               math.inf, -math.inf, 0.0,
+                               sig.low + span * ((k * 7 + i * 3) % 17) / 16.0)
+                    values.append(choices[(k + i) % len(choices)])
+                assert a._encode_positional(*values) == b._encode_positional(*values), values
+    assert elided > 0  # the currents' masks at least are left out

@@ -53,6 +53,16 @@ def _to_physical_expression(name: str, sig: SignalCodec) -> str:
     return expression
 
 
+def _mask_needed(sig: SignalCodec) -> bool:
+    # The raw values the encoder can reach (of the clamped range's ends and of the default:
+    # round((v - offset) / scale) is monotonic in v, and is the generated expression's value
+    # also where it leaves out offset 0 or scale 1) all within 0..mask: the mask changes
+    # nothing, and leaving it out saves an int object per signal and frame.
+    raws = [round((v - sig.offset) / sig.scale)
+            for v in (sig.low, sig.high, sig.to_physical(sig.raw_default))]
+    return min(raws) < 0 or max(raws) > sig.mask
+
+
 def _encoder_body(
     roles: Sequence[tuple[str, SignalCodec]], fixed_little: int, fixed_big: int, length: int,
     fetch: Callable[[int, str, str], str],
@@ -66,6 +76,7 @@ def _encoder_body(
         default = _literal(sig.to_physical(sig.raw_default))
         low, high = _literal(sig.low), _literal(sig.high)
         target = "little" if sig.little_endian else "big"
+        raw = _to_raw_expression(sig)
         lines += [
             f"    v = {fetch(index, role, default)}",
             "    if v != v:",
@@ -74,7 +85,8 @@ def _encoder_body(
             f"        v = {low}",
             f"    elif v > {high}:",
             f"        v = {high}",
-            f"    {target} |= ({_to_raw_expression(sig)} & {sig.mask}) << {sig.shift}",
+            f"    {target} |= ({raw} & {sig.mask}) << {sig.shift}" if _mask_needed(sig)
+            else f"    {target} |= {raw} << {sig.shift}",
         ]
     if has_big:
         lines.append(f"    little |= int.from_bytes(big.to_bytes({length}, 'big'), 'little')")
