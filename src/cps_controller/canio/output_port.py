@@ -62,6 +62,16 @@ class OutputPort:
             self._status_frame_of = status.reused_frame_of if reuse else status.frame_of
         self.reusing_frames = reuse
 
+    def reuse_frames_for(self, bus: object) -> None:
+        """:meth:`reuse_frames` if ``bus`` is a python-can bus, else new frames.
+
+        python-can's buses copy a frame inside ``send`` (the virtual bus: a deep copy per
+        receiver) or serialise it (socketcan, python-can-remote and our hub client), so the
+        live service may send one message per group overwritten every cycle. Any other bus
+        (a test's recorder that keeps what it is sent) gets a new frame every time.
+        """
+        self.reuse_frames(isinstance(bus, can.BusABC))
+
     def currents_frame(self, outputs: Outputs, timestamp_s: float = 0.0) -> can.Message:
         """The four solenoid currents (mA), E2E-protected."""
         # Positionally in the group's role order (PA, AT, PB, BT): no dict per frame.

@@ -114,6 +114,9 @@ def build_service(
     first_bus = bus if bus is not None else reopen()
     env = os.environ if environ is None else environ
     input_port = parts.input_port
+    # One reused message per output group on a python-can bus (the opener's are, so a
+    # re-opened bus is one too): no new frame per cycle (canio/output_port.py).
+    parts.output_port.reuse_frames_for(first_bus)
     memory = cfg.runtime.fault_memory_file
     store = None if memory is None else FaultStore(memory).load()
     return ControllerService(

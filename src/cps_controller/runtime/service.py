@@ -5,8 +5,7 @@ One cycle (the executor's body)::
     drain   bus.recv(0) until None (at most ``max_frames_per_cycle``), keep the frames
     decode  input_port.feed(frame, t) for each, then input_port.snapshot(slot, t) -> Inputs
     step    controller.step(state, inputs) -> state', Outputs, events
-    encode  output_port.currents_frame(...) (and status_frame(...) every status period); on a
-            python-can bus into one reused message per group (its send copies or serialises)
+    encode  output_port.currents_frame(...) (and status_frame(...) every status period)
     send    bus.send(frame) (and the DM1 frame when due), then the step's events are logged
 
 Faults inside the cycle never raise (a fault is a flag, a safe output and a counter):
@@ -43,7 +42,6 @@ from typing import TYPE_CHECKING, Generic
 import can
 import structlog
 
-from cps_controller.canio.output_port import OutputPort
 from cps_controller.core.types import ControlState, Event, FaultFlag, Outputs
 from cps_controller.cycle.protocols import (
     BusLike,
@@ -185,7 +183,6 @@ class ControllerService(Generic[StateT]):
         self._shutdown_result: bool | None = None
         self._warm_step_ns = 0  # recent peak of the rehearsed core step's duration, ns
         self._backlog = False  # frames queued during a stall are still being drained
-        self._reuse_frames_for(bus)
         executor.on_interval = self._on_interval
 
     # --- life cycle -----------------------------------------------------------------------
@@ -426,16 +423,6 @@ class ControllerService(Generic[StateT]):
         self.counters.frames_received += count
         return count
 
-    def _reuse_frames_for(self, bus: BusLike) -> None:
-        # python-can's buses copy (virtual: a deep copy per receiver) or serialise (socketcan,
-        # python-can-remote and our hub client) a frame inside send(), so the output port may
-        # write every cycle's frames into the same message per group (no new message and
-        # payload per frame: canio/output_port.py). Any other bus, e.g. a test's recorder
-        # that keeps what it is sent, gets a new frame every time.
-        port = self.output_port
-        if isinstance(port, OutputPort):
-            port.reuse_frames(isinstance(bus, can.BusABC))
-
     def _send(self, msg: can.Message) -> bool:
         bus = self.bus
         if bus is None:
@@ -475,7 +462,6 @@ class ControllerService(Generic[StateT]):
             log.warning("bus_reopen_failed", error=repr(err),
                         failures=self.counters.bus_reopen_failures, final=force)
             return
-        self._reuse_frames_for(self.bus)
         self.counters.bus_reopens += 1
         log.info("bus_reopened", reopens=self.counters.bus_reopens)
 
