@@ -101,10 +101,11 @@ class InputLayout:
 
     def supply_source(self) -> tuple[tuple[int, int, float], ...] | None:
         """What the supply's part of the inputs is made of: per supply slot (the identity of its
-        receiver, its slot, its age scale), then where p_S, p_T and their statuses sit (the
-        receiver's identity and the index); None when a supply pressure may be an invalid
-        J1939 reading. Two layouts with equal sources over shared receivers fed the same
-        frames give the same supply part (:meth:`assemble`'s ``supply_from``)."""
+        receiver, 0, its age scale), then where p_S, p_T and their statuses sit (the identity
+        of the receiver, the index in its roles, 0.0; (-1, 0, 0.0) where the DBC has none);
+        None when a supply pressure may be an invalid J1939 reading. Two layouts with equal
+        sources over shared receivers fed the same frames give the same supply part
+        (:meth:`assemble`'s ``supply_from``)."""
         if self._readings[2] is not None or self._readings[3] is not None:
             return None
         receivers = self.receivers
