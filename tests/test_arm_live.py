@@ -97,3 +97,32 @@ def test_a_failing_bus_is_a_bus_error_and_every_axis_goes_safe(pair) -> None:
     states = _run(service, plant, 3)
     assert service.counters.bus_errors == 1
     assert all(s is S.SAFE for s in states[-1])
+
+
+def test_frames_queued_before_the_loop_are_dropped_not_taken_as_fresh(pair) -> None:
+    """The arm's `run` drops what set-up left queued (runtime/backlog.py), as `run` does for
+    one cylinder: those frames are older than the loop. The loop then takes only new ones."""
+    service, plant = pair
+    period = service.parts.axes[0].period.s
+    for k in range(5):  # the machine's frames of five cycles, queued before the loop
+        plant(Tick(slot=k, cycles=k, time_s=k * period, external_faults=0))
+    queued = service.discard_backlog()
+    assert queued > 0
+    assert service.counters.frames_discarded_at_start == queued
+    assert service.bus.recv(0.0) is None  # nothing left for the first cycle
+    assert service.discard_backlog() == 0
+
+
+def test_a_receive_error_while_dropping_the_backlog_is_a_bus_error(pair) -> None:
+    service, _plant = pair
+
+    class Broken:
+        def recv(self, timeout: float = 0.0) -> can.Message | None:
+            raise can.CanOperationError("recv failed")
+
+        def shutdown(self) -> None:
+            pass
+
+    service.bus = Broken()
+    assert service.discard_backlog() == 0
+    assert service.counters.bus_errors == 1

@@ -59,6 +59,7 @@ def run_arm_controller(args: argparse.Namespace, arm_path: Path) -> int:
             for outcome in session.apply():
                 log.info("rt_setup", **outcome.as_fields())
         session.pause_gc()
+        service.discard_backlog()  # frames from before the loop are not fresh inputs
         service.run(max_cycles=args.max_cycles)
     finally:
         session.release()

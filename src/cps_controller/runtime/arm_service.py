@@ -31,6 +31,7 @@ from cps_controller.core.state import CoreState
 from cps_controller.core.types import ControlState
 from cps_controller.cycle.arm_parts import ArmParts
 from cps_controller.cycle.schedule import status_due
+from cps_controller.runtime.backlog import BACKLOG_LIMIT_CYCLES, drop_backlog
 from cps_controller.runtime.executor import CyclicExecutor, ExecutorCounters, Tick
 from cps_controller.units import BAR_TO_PA
 
@@ -48,6 +49,7 @@ class ArmServiceCounters:
     cycles: int = 0
     frames_received: int = 0
     frames_fed: int = 0
+    frames_discarded_at_start: int = 0
     own_frames: int = 0
     other_frames: int = 0
     frames_sent: int = 0
@@ -84,6 +86,17 @@ class ArmService:
         """Stop after the running cycle (a signal handler's call)."""
         if self.stop_reason is None:
             self.stop_reason = reason
+
+    def discard_backlog(self) -> int:
+        """Drop the frames queued on the bus before the first cycle (runtime/backlog.py: they
+        would pass as fresh), at most ``BACKLOG_LIMIT_CYCLES`` drains' worth; returns how
+        many. A receive error is a bus error as in the loop. Never raises."""
+        discarded, err = drop_backlog(self.bus, BACKLOG_LIMIT_CYCLES * MAX_DRAIN)
+        if err is not None:
+            self._bus_error(err, None)
+        self.counters.frames_discarded_at_start += discarded
+        log.info("backlog_discarded", frames=discarded)
+        return discarded
 
     def run(self, max_cycles: int | None = None) -> ExecutorCounters:
         """Step every period until :meth:`request_stop` or ``max_cycles``."""

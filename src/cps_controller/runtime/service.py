@@ -51,6 +51,7 @@ from cps_controller.cycle.protocols import (
     StateT,
 )
 from cps_controller.cycle.schedule import PeriodicSchedule
+from cps_controller.runtime.backlog import BACKLOG_LIMIT_CYCLES, drop_backlog
 from cps_controller.runtime.executor import CyclicExecutor, ExecutorCounters, Tick
 from cps_controller.runtime.fault_store import FaultStore, FaultWriter
 from cps_controller.runtime.frame_age import feed_by_stamps
@@ -66,8 +67,6 @@ log = structlog.get_logger("cps_controller.runtime")
 BusOpener = Callable[[], BusLike]
 """Opens the configured bus; raises (``BusError`` or anything) if it cannot."""
 
-BACKLOG_LIMIT_CYCLES = 100
-"""discard_backlog takes at most this many drain caps (max_frames_per_cycle) of frames."""
 
 WARM_UP_GUARD_NS = 20_000
 """Time the warm-up leaves free before the deadline after its last part, ns."""
@@ -195,19 +194,11 @@ class ControllerService(Generic[StateT]):
     def discard_backlog(self) -> int:
         """Drop the frames queued on the bus before the first cycle; returns how many.
 
-        Set-up (the bus opens before the real-time measures, which take a while) leaves frames
-        in the receive queue that are older than the loop: drained in the first cycle they
-        would pass as fresh, and a queue that overflowed meanwhile would show as alive-counter
-        jumps. At most ``BACKLOG_LIMIT_CYCLES`` drains' worth is taken (a flooded bus cannot
-        hold the start); a receive error is a bus fault as in the loop. Never raises.
+        Why, and how many at most: runtime/backlog.py (``BACKLOG_LIMIT_CYCLES`` drains' worth);
+        a receive error is a bus fault as in the loop. Never raises.
         """
-        bus = self.bus
-        discarded = 0
-        limit = BACKLOG_LIMIT_CYCLES * len(self._frames)
-        try:
-            while bus is not None and discarded < limit and bus.recv(0.0) is not None:
-                discarded += 1
-        except Exception as err:  # python-can, remote and OS errors alike
+        discarded, err = drop_backlog(self.bus, BACKLOG_LIMIT_CYCLES * len(self._frames))
+        if err is not None:
             self._bus_fault("recv", err)
         self.counters.frames_discarded_at_start += discarded
         log.info("backlog_discarded", frames=discarded)
