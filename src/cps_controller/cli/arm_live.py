@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 from pathlib import Path
-from types import FrameType
 
 import structlog
 
 from cps_controller.cli.logsetup import configure_from_config
+from cps_controller.cli.signals import stop_on_signals
 
 log = structlog.get_logger("cps_controller.arm")
 
@@ -49,23 +48,18 @@ def run_arm_controller(args: argparse.Namespace, arm_path: Path) -> int:
              interface=cfg.bus.interface, channel=cfg.bus.channel,
              period_ms=cfg.cycle.period_ms)
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        service.request_stop(signal.Signals(signum).name)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     session = RealtimeSession(cfg.runtime)
-    try:
-        if not args.no_rt:
-            for outcome in session.apply():
-                log.info("rt_setup", **outcome.as_fields())
-        session.pause_gc()
-        service.discard_backlog()  # frames from before the loop are not fresh inputs
-        service.run(max_cycles=args.max_cycles)
-    finally:
-        session.release()
-        service.shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals(service.request_stop):
+        try:
+            if not args.no_rt:
+                for outcome in session.apply():
+                    log.info("rt_setup", **outcome.as_fields())
+            session.pause_gc()
+            service.discard_backlog()  # frames from before the loop are not fresh inputs
+            service.run(max_cycles=args.max_cycles)
+        finally:
+            session.release()
+            service.shutdown()
     c = service.counters
     log.info("arm_stopped", reason=service.stop_reason or "max_cycles", cycles=c.cycles,
              frames_fed=c.frames_fed, frames_sent=c.frames_sent, bus_errors=c.bus_errors,
@@ -93,22 +87,16 @@ def run_arm_plant(args: argparse.Namespace, scenario_path: Path) -> int:
     body = ArmLivePlant(build_arm_machine(scenario, parts), parts, bus, args.wait, duration_s)
     executor = make_executor(cfg)
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        if body.stop_reason is None:
-            body.stop_reason = signal.Signals(signum).name
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     log.info("plant_ready", scenario=scenario.name, axes=list(parts.names),
              interface=cfg.bus.interface, channel=cfg.bus.channel, duration_s=duration_s)
-    try:
-        executor.run(body, lambda: body.stop_reason is not None)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals(body.request_stop):
         try:
-            bus.shutdown()
-        except Exception as err:  # a broken bus must not lose the report
-            log.warning("plant_bus_shutdown_failed", error=repr(err))
+            executor.run(body, lambda: body.stop_reason is not None)
+        finally:
+            try:
+                bus.shutdown()
+            except Exception as err:  # a broken bus must not lose the report
+                log.warning("plant_bus_shutdown_failed", error=repr(err))
     report = body.report()
     if args.report is not None:
         args.report.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")

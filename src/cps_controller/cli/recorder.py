@@ -13,15 +13,14 @@ the controller's GIL (docs/deployment.md, "Recording the bus").
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 
 import structlog
 
 from cps_controller.cli.logsetup import configure_logging
+from cps_controller.cli.signals import stop_on_signals
 from cps_controller.errors import CpsError
 
 log = structlog.get_logger("cps_controller.recorder")
@@ -40,24 +39,19 @@ def record(interface: str, channel: str, out: Path) -> int:
 
     stop: list[str] = []
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.append(signal.Signals(signum).name)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     bus = open_bus(BusConfig(interface=interface, channel=channel))
     frames = 0
-    try:
-        with atomic_path(out) as temporary, can.BLFWriter(temporary) as writer:
-            log.info("recorder_ready", interface=interface, channel=channel, out=str(out))
-            while not stop:
-                msg = bus.recv(RECV_TIMEOUT_S)
-                if msg is not None:
-                    writer.on_message_received(msg)
-                    frames += 1
-    finally:
-        bus.shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals(stop.append):
+        try:
+            with atomic_path(out) as temporary, can.BLFWriter(temporary) as writer:
+                log.info("recorder_ready", interface=interface, channel=channel, out=str(out))
+                while not stop:
+                    msg = bus.recv(RECV_TIMEOUT_S)
+                    if msg is not None:
+                        writer.on_message_received(msg)
+                        frames += 1
+        finally:
+            bus.shutdown()
     log.info("recorder_stopped", frames=frames, out=str(out),
              signal=stop[0] if stop else None)
     return frames

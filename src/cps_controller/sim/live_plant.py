@@ -80,6 +80,11 @@ class LivePlant:
     def scenario_time(self, tick_time_s: float) -> float:
         return 0.0 if self.started_at_s is None else tick_time_s - self.started_at_s
 
+    def request_stop(self, reason: str) -> None:
+        """Stop at the next cycle (a signal handler's call); the first reason stands."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
+
     def __call__(self, tick: Tick) -> None:
         node = self.machine.node
         frames: list[can.Message] = []

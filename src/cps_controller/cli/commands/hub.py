@@ -10,10 +10,8 @@ the last one's reason) per ``REPORT_S`` at most, and in ``hub_stopped``.
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 import time
-from types import FrameType
 from typing import Any
 
 import structlog
@@ -24,6 +22,7 @@ from cps_controller.canio.hub_guard import (
     DEFAULT_HUB_PORT,
     HUB_ORIGIN,
 )
+from cps_controller.cli.signals import stop_on_signals
 
 #: How often the main thread looks at the stop flag (s); signals also wake it directly.
 POLL_S = 0.2
@@ -56,11 +55,20 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     received: list[str] = []
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        received.append(signal.Signals(signum).name)
+    def on_stop(name: str) -> None:
+        received.append(name)
         stop.set()
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    with stop_on_signals(on_stop):
+        _serve(hub, stop, log)
+    log.info("hub_stopped", signal=received[0] if received else None, port=hub.port,
+             **hub.tally.snapshot())
+    return 0
+
+
+def _serve(hub: Any, stop: threading.Event, log: Any) -> None:
+    """Start the hub and report refused requests until ``stop``; the hub is stopped at the
+    end, however it ends."""
     try:
         hub.start()
         log.info("hub_listening", host=hub.host, port=hub.port, channel=hub.channel, url=hub.url,
@@ -80,11 +88,6 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("hub_refused", **snapshot)
     finally:
         hub.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    log.info("hub_stopped", signal=received[0] if received else None, port=hub.port,
-             **hub.tally.snapshot())
-    return 0
 
 
 def _problems(snapshot: dict[str, Any]) -> tuple[int, int]:

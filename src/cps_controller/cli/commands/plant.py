@@ -8,15 +8,14 @@ SIGTERM or SIGINT, and writes what it observed to ``--report FILE`` (JSON).
 from __future__ import annotations
 
 import argparse
-import signal
 from dataclasses import asdict
 from pathlib import Path
-from types import FrameType
 
 import structlog
 
 from cps_controller.cli.busargs import add_bus_arguments, with_bus
 from cps_controller.cli.logsetup import configure_from_config
+from cps_controller.cli.signals import stop_on_signals
 
 log = structlog.get_logger("cps_controller.plant")
 
@@ -70,28 +69,22 @@ def run(args: argparse.Namespace) -> int:
     body = LivePlant(machine, contract, bus, args.wait, duration_s, args.sample_every)
     executor = make_executor(cfg)
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        if body.stop_reason is None:
-            body.stop_reason = signal.Signals(signum).name
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     log.info("plant_ready", scenario=scenario.name, interface=cfg.bus.interface,
              channel=cfg.bus.channel, duration_s=duration_s, wait=args.wait)
     session = RealtimeSession(cfg.runtime)
-    try:
-        if args.rt:
-            for outcome in session.apply():
-                log.info("rt_setup", **outcome.as_fields())
-        session.pause_gc()
-        counters = executor.run(body, lambda: body.stop_reason is not None)
-    finally:
-        session.release()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals(body.request_stop):
         try:
-            bus.shutdown()
-        except Exception as err:  # a broken bus must not lose the report
-            log.warning("plant_bus_shutdown_failed", error=repr(err))
+            if args.rt:
+                for outcome in session.apply():
+                    log.info("rt_setup", **outcome.as_fields())
+            session.pause_gc()
+            counters = executor.run(body, lambda: body.stop_reason is not None)
+        finally:
+            session.release()
+            try:
+                bus.shutdown()
+            except Exception as err:  # a broken bus must not lose the report
+                log.warning("plant_bus_shutdown_failed", error=repr(err))
     report = body.report()
     report["executor"] = asdict(counters)
     if args.report is not None:

@@ -10,16 +10,15 @@ status, and the process exits 0.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 import structlog
 
 from cps_controller.cli.busargs import add_bus_arguments, with_bus
 from cps_controller.cli.logsetup import configure_from_config
+from cps_controller.cli.signals import stop_on_signals
 from cps_controller.errors import CpsError
 
 if TYPE_CHECKING:
@@ -85,25 +84,20 @@ def run(args: argparse.Namespace) -> int:
              interface=cfg.bus.interface, channel=cfg.bus.channel,
              period_ms=cfg.cycle.period_ms)
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        service.request_stop(signal.Signals(signum).name)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     session = RealtimeSession(cfg.runtime)
-    try:
-        if not args.no_rt:
-            for outcome in session.apply():
-                log.info("rt_setup", **outcome.as_fields())
-        log.info("rt_setup", **session.pause_gc().as_fields())
-        service.discard_backlog()  # frames from before the loop are not fresh inputs
-        service.run(max_cycles=args.max_cycles)
-        if args.timing_dump is not None:
-            dump_timing(args.timing_dump, service.executor.stats)
-    finally:
-        session.release()
-        service.shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals(service.request_stop):
+        try:
+            if not args.no_rt:
+                for outcome in session.apply():
+                    log.info("rt_setup", **outcome.as_fields())
+            log.info("rt_setup", **session.pause_gc().as_fields())
+            service.discard_backlog()  # frames from before the loop are not fresh inputs
+            service.run(max_cycles=args.max_cycles)
+            if args.timing_dump is not None:
+                dump_timing(args.timing_dump, service.executor.stats)
+        finally:
+            session.release()
+            service.shutdown()
     log.info("controller_stopped", reason=service.stop_reason or "max_cycles",
              bus_errors=service.counters.bus_errors, overruns=service.executor.counters.overruns)
     if sys.stdout.isatty():

@@ -55,6 +55,11 @@ class ArmLivePlant:
         self._start_slot: int | None = None if wait else 0
         self.scenario_time_s = 0.0
 
+    def request_stop(self, reason: str) -> None:
+        """Stop at the next cycle (a signal handler's call); the first reason stands."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
+
     def __call__(self, tick: Tick) -> None:
         """One cycle (module docstring)."""
         counters = self.counters
