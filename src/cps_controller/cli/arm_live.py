@@ -54,7 +54,7 @@ def run_arm_controller(args: argparse.Namespace, arm_path: Path) -> int:
             if not args.no_rt:
                 for outcome in session.apply():
                     log.info("rt_setup", **outcome.as_fields())
-            session.pause_gc()
+            log.info("rt_setup", **session.pause_gc().as_fields())
             service.discard_backlog()  # frames from before the loop are not fresh inputs
             service.run(max_cycles=args.max_cycles)
         finally:
